@@ -1,0 +1,302 @@
+"""Batch-Constrained deep Q-learning (BCQ), Algorithm 1 of Fujimoto, Meger & Precup, "Off-Policy Deep
+Reinforcement Learning without Exploration" (ICML 2019; first circulated as "Where off-policy deep reinforcement
+learning fails"). Original implementation: https://github.com/sfujim/BCQ (its later, value-network-free variant).
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, Literal, TypeVar
+
+import torch as th
+import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.utils import polyak_update
+
+from sb3_bcq.bcq.policies import VAE, BCQPolicy, MlpPolicy, Perturbation, ValueNetwork
+from sb3_bcq.common.buffers import DatasetSource, dataset_path, load_buffer
+from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
+
+SelfBCQ = TypeVar("SelfBCQ", bound="BCQ")
+
+
+class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
+    """
+    Batch-Constrained deep Q-learning (Algorithm 1): a VAE generator G_ω of the dataset's actions, a perturbation
+    model ξ_φ, a critic Q_θ and a value network V_ψ with a soft-updated target V_ψ', trained from a fixed dataset.
+
+    Offline: ``learn(total_timesteps)`` runs that many gradient steps on the dataset and never steps the env,
+    which only evaluation callbacks use. ``train(gradient_steps, batch_size)`` may also be called from outside on a
+    buffer that another agent is filling (the paper's concurrent setting).
+
+    Where Algorithm 1 and Eq. 11 differ: Algorithm 1 samples the n candidates at the next states s' but regresses
+    V_ψ(s) toward max_i Q_θ(s, a_i), scoring actions generated for s' at s. Eq. 11 samples, perturbs and scores at
+    the same states s. We follow Eq. 11 (``value_states="current"``): only then is the target the value of Eq. 9's
+    policy at the state V_ψ is trained on, with actions that are batch-constrained for that state. The other
+    consistent reading, Eq. 11 applied at s' (train V_ψ(s') on candidates for s'), is ``value_states="next"``.
+
+    :param policy: the policy (``"MlpPolicy"`` or a :class:`~sb3_bcq.bcq.policies.BCQPolicy` subclass)
+    :param env: the env (or its id) the policy acts in; used for its spaces and by evaluation callbacks, never
+        stepped by training. May be None when ``replay_buffer`` is given: the spaces are then the buffer's.
+    :param replay_buffer: the dataset: an SB3 ``ReplayBuffer`` (actions scaled to [-1, 1]), the path of one saved
+        with ``save_replay_buffer``, a pickle-free ``.npz``, or a dataset folder. Never modified.
+    :param learning_rate: Adam learning rate of every network (1e-3, Table 1); a schedule is accepted
+    :param batch_size: mini-batch size N (100, Table 1)
+    :param tau: target value network update rate τ (0.005, Table 1)
+    :param gamma: discount factor γ (0.99, Table 1)
+    :param n_value_samples: n, VAE samples per state in the value target of Eq. 11 (10, Appendix D)
+    :param kl_weight: λ of Eq. 15, the weight of the KL term (None: 1/J with J the latent dimension, Appendix D)
+    :param value_states: where Eq. 11 is applied: ``"current"`` (states s, the equation) or ``"next"`` (states s')
+    :param learning_starts: rejected; only online algorithms wait before learning
+    :param train_freq: rejected; offline, every time step is a gradient step
+    :param action_noise: rejected; BCQ never explores
+    :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
+    :param tensorboard_log: tensorboard log folder (None: no tensorboard)
+    :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), ``phi`` (Φ = 0.05), ``latent_dim``
+        (J = 2 × action dimension), ``latent_clip`` (0.5), ``n_action_samples`` (100), ``vae_weight_decay`` (0),
+        see :class:`~sb3_bcq.bcq.policies.BCQPolicy`
+    :param verbose: 0 silent, 1 training info, 2 debug
+    :param seed: seed of torch, numpy, the mini-batch sampler and the env's action space
+    :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
+    :param _init_setup_model: build the networks at construction (SB3's load passes False)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: BCQPolicy
+    vae: VAE
+    actor: Perturbation
+    critic: Any
+    value: ValueNetwork
+    value_target: ValueNetwork
+
+    def __init__(
+        self,
+        policy: str | type[BCQPolicy],
+        env: GymEnv | str | None,
+        replay_buffer: DatasetSource | None = None,
+        learning_rate: float | Schedule = 1e-3,
+        batch_size: int = 100,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        n_value_samples: int = 10,
+        kl_weight: float | None = None,
+        value_states: Literal["current", "next"] = "current",
+        learning_starts: int | None = None,
+        train_freq: int | tuple[int, str] | None = None,
+        action_noise: ActionNoise | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
+        source = replay_buffer
+        if env is None and replay_buffer is not None:
+            # No env: the spaces are the dataset's.
+            replay_buffer = load_buffer(replay_buffer)
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate,
+            buffer_size=1,
+            learning_starts=0,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=1,
+            gradient_steps=1,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=None,
+            support_multi_env=False,
+        )
+        if env is None and replay_buffer is not None:
+            self.observation_space, self.action_space, self.n_envs = (
+                replay_buffer.observation_space,
+                replay_buffer.action_space,
+                1,
+            )
+        if env is not None or replay_buffer is not None:
+            self._check_spaces()
+        elif _init_setup_model:
+            raise ValueError("BCQ needs an env or a replay_buffer to know its observation and action spaces")
+        if batch_size < 1 or n_value_samples < 1:
+            raise ValueError(f"batch_size and n_value_samples must be positive, got {batch_size}, {n_value_samples}")
+        if not 0.0 <= tau <= 1.0 or not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"tau and gamma must lie in [0, 1], got tau={tau}, gamma={gamma}")
+        if value_states not in ("current", "next"):
+            raise ValueError(f"value_states must be 'current' or 'next', got {value_states!r}")
+        self.n_value_samples = n_value_samples
+        self.kl_weight = kl_weight
+        self.value_states = value_states
+        self.replay_buffer = replay_buffer
+        if _init_setup_model:
+            self._setup_model()
+            self.dataset_path = None if source is None else dataset_path(source)
+
+    def _check_spaces(self) -> None:
+        if not isinstance(self.action_space, spaces.Box):
+            raise ValueError(f"BCQ needs a continuous (Box) action space, got {self.action_space}")
+        if not isinstance(self.observation_space, spaces.Box):
+            raise ValueError(f"BCQ's MlpPolicy needs a Box observation space, got {self.observation_space}")
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self._create_aliases()
+        if self.kl_weight is None:
+            self.kl_weight = 1.0 / self.policy.latent_dim
+
+    def _create_aliases(self) -> None:
+        self.vae = self.policy.vae
+        self.actor = self.policy.actor
+        self.critic = self.policy.critic
+        self.value = self.policy.value
+        self.value_target = self.policy.value_target
+
+    @property
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        return [self.vae.optimizer, self.critic.optimizer, self.actor.optimizer, self.value.optimizer]
+
+    def vae_loss(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """
+        The VAE objective, Eq. 13-16 (Eq. 8 with the KL weighted by λ):
+        L = Σ (D(s, z) - a)² + λ D_KL(N(μ, σ) ‖ N(0, 1)),  z = μ + σ·ε,
+        D_KL = -½ Σ_j (1 + log σ_j² - μ_j² - σ_j²).
+        Squared errors and KL are summed over dimensions and averaged over the mini-batch (Adam is insensitive to
+        that constant); the author's code averages over dimensions too and weighs the KL by 0.5 instead of 1/J.
+
+        :return: the loss, its reconstruction term and its KL term
+        """
+        reconstruction, mean, log_std = self.vae(obs, actions)
+        reconstruction_loss = (reconstruction - actions).pow(2).sum(dim=1).mean()  # Eq. 13
+        kl = -0.5 * (1 + 2 * log_std - mean.pow(2) - (2 * log_std).exp()).sum(dim=1).mean()  # Eq. 14, 16
+        return reconstruction_loss + self.kl_weight * kl, reconstruction_loss, kl  # Eq. 15
+
+    def critic_loss(self, data: ReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
+        """
+        The critic update of Algorithm 1: minimise (y - Q_θ(s, a))² with y = r + γ V_ψ'(s'), and y = r at
+        terminal s' (Eq. 12; a time-limit end is not terminal, Appendix D).
+
+        :return: the loss and Q_θ(s, a)
+        """
+        with th.no_grad():
+            target = data.rewards + (1.0 - data.dones) * self.gamma * self.value_target(
+                self.policy.features(data.next_observations)
+            )
+        q = self.policy.q_value(data.observations, data.actions)
+        return F.mse_loss(q, target), q
+
+    def perturbation_loss(self, obs: th.Tensor) -> th.Tensor:
+        """
+        Eq. 10: φ = argmax Σ Q_θ(s, a + ξ_φ(s, a, Φ)), a ~ G_ω(s), by the deterministic policy gradient; the loss is
+        its negative mean. Only φ is stepped with it.
+        """
+        features = self.policy.features(obs)
+        with th.no_grad():
+            sampled = self.vae.decode(features)  # a ~ G_ω(s), prior latent clipped (Appendix D)
+        return -self.policy.q_value(obs, self.actor(features, sampled)).mean()
+
+    def value_loss(self, obs: th.Tensor) -> th.Tensor:
+        """
+        Eq. 11: regress V_ψ(s) toward max_i Q_θ(s, a_i + ξ_φ(s, a_i, Φ)), a_i ~ G_ω(s), i = 1..n.
+        The n candidates of all states go through the networks in one batch of N·n rows (Appendix D).
+        """
+        batch, n = obs.shape[0], self.n_value_samples
+        with th.no_grad():
+            # (N, *obs_shape) -> (N * n, *obs_shape), the n copies of a state adjacent
+            states = obs.repeat_interleave(n, dim=0)
+            features = self.policy.features(states)
+            candidates = self.actor(features, self.vae.decode(features))
+            target = self.policy.q_value(states, candidates).view(batch, n).max(dim=1, keepdim=True).values
+        return F.mse_loss(self.value(self.policy.features(obs)), target)
+
+    def update_target(self) -> None:
+        """Algorithm 1's last line: ψ' ← τ ψ + (1 - τ) ψ'."""
+        polyak_update(self.value.parameters(), self.value_target.parameters(), self.tau)
+
+    @staticmethod
+    def _step(optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """
+        Run ``gradient_steps`` iterations of Algorithm 1 on mini-batches of the dataset, in the algorithm's order:
+        VAE, critic, perturbation model, value network, target value network.
+
+        :param gradient_steps: number of iterations
+        :param batch_size: mini-batch size N
+        """
+        self._ensure_logger()
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self._optimizers)
+        dataset = self._training_data(batch_size)
+        losses: dict[str, list[th.Tensor]] = {
+            name: [] for name in ("vae_loss", "reconstruction_loss", "kl_loss", "critic_loss", "q_mean")
+        }
+        losses.update(actor_loss=[], value_loss=[])
+        for _ in range(gradient_steps):
+            data = dataset.sample(batch_size)
+
+            vae_loss, reconstruction_loss, kl = self.vae_loss(data.observations, data.actions)
+            self._step(self.vae.optimizer, vae_loss)
+
+            critic_loss, q = self.critic_loss(data)
+            self._step(self.critic.optimizer, critic_loss)
+
+            actor_loss = self.perturbation_loss(data.observations)
+            self._step(self.actor.optimizer, actor_loss)
+
+            value_states = data.observations if self.value_states == "current" else data.next_observations
+            value_loss = self.value_loss(value_states)
+            self._step(self.value.optimizer, value_loss)
+
+            self.update_target()
+            self._n_updates += 1
+            for name, value in (
+                ("vae_loss", vae_loss),
+                ("reconstruction_loss", reconstruction_loss),
+                ("kl_loss", kl),
+                ("critic_loss", critic_loss),
+                ("q_mean", q.mean()),
+                ("actor_loss", actor_loss),
+                ("value_loss", value_loss),
+            ):
+                losses[name].append(value.detach())
+        self._record_losses(losses)
+
+    def learn(
+        self: SelfBCQ,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str = "BCQ",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfBCQ:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "vae", "actor", "critic", "value", "value_target"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "vae.optimizer", "actor.optimizer", "critic.optimizer", "value.optimizer"], []

@@ -1,0 +1,304 @@
+"""Loading, checking and sampling the fixed datasets that offline algorithms train from.
+
+A dataset is an SB3 :class:`~stable_baselines3.common.buffers.ReplayBuffer`: observations stored raw, actions
+scaled to [-1, 1] (SB3's ``policy.scale_action``), ``timeouts`` marking time-limit ends that are not terminal.
+It can live in memory, in SB3's pickle (``save_replay_buffer``), in a pickle-free ``.npz`` file, or in a dataset
+folder holding ``replay_buffer.pkl`` and/or ``replay_buffer.npz``.
+
+Loading a pickle runs whatever code the pickle names: only load ``.pkl`` files you trust. The ``.npz`` format is
+read with ``allow_pickle=False`` and is the one to use for data from elsewhere; a folder is read from its ``.npz``
+when it has one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
+from stable_baselines3.common.save_util import load_from_pkl
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+
+PICKLE_NAME = "replay_buffer.pkl"
+NPZ_NAME = "replay_buffer.npz"
+NPZ_FORMAT_VERSION = 1
+
+DatasetSource = ReplayBuffer | str | os.PathLike
+
+
+class DatasetError(ValueError):
+    """A dataset that cannot be trained from: wrong type, wrong shapes, empty, or non-finite."""
+
+
+def _resolve_path(path: str | os.PathLike) -> pathlib.Path:
+    path = pathlib.Path(path)
+    if path.is_dir():
+        for name in (NPZ_NAME, PICKLE_NAME):
+            if (path / name).is_file():
+                return path / name
+        raise FileNotFoundError(f"dataset folder {str(path)!r} holds neither {NPZ_NAME} nor {PICKLE_NAME}")
+    if not path.is_file():
+        # SB3's save_replay_buffer appends ".pkl" when the name has no suffix; accept the name the user gave it.
+        if path.with_suffix(".pkl").is_file() and path.suffix == "":
+            return path.with_suffix(".pkl")
+        raise FileNotFoundError(f"no dataset at {str(path)!r} (expected a .pkl or .npz file or a dataset folder)")
+    return path
+
+
+def load_buffer(source: DatasetSource) -> ReplayBuffer:
+    """
+    Return the replay buffer a dataset source names.
+
+    :param source: a ``ReplayBuffer`` (returned as is), the path of a ``.pkl`` written by SB3's
+        ``save_replay_buffer`` (a pickle: loading it executes code), the path of a pickle-free ``.npz`` written by
+        :func:`save_npz`, or a dataset folder (its ``replay_buffer.npz`` is preferred over ``replay_buffer.pkl``)
+    :return: the buffer
+    """
+    if isinstance(source, ReplayBuffer):
+        return source
+    if not isinstance(source, str | os.PathLike):
+        raise DatasetError(f"a dataset must be an SB3 ReplayBuffer or the path of one, got {type(source).__name__}")
+    path = _resolve_path(source)
+    if path.suffix == ".npz":
+        return load_npz(path)
+    buffer = load_from_pkl(path)
+    if not isinstance(buffer, ReplayBuffer):
+        raise DatasetError(f"{str(path)!r} holds a {type(buffer).__name__}, not an SB3 ReplayBuffer")
+    return buffer
+
+
+def dataset_path(source: DatasetSource) -> str | None:
+    """The path a dataset was loaded from (recorded in saved models), or None for an in-memory buffer."""
+    return None if isinstance(source, ReplayBuffer) else str(pathlib.Path(source))
+
+
+def n_transitions(buffer: ReplayBuffer) -> int:
+    """Number of stored transitions, all env columns counted."""
+    rows = buffer.buffer_size if buffer.full else buffer.pos
+    return rows * buffer.n_envs
+
+
+def _fields(buffer: ReplayBuffer) -> dict[str, np.ndarray]:
+    """The buffer's filled rows, flattened over env columns: (rows, n_envs, ...) -> (rows * n_envs, ...)."""
+    rows = buffer.buffer_size if buffer.full else buffer.pos
+    out = {
+        "observations": buffer.observations[:rows],
+        "actions": buffer.actions[:rows],
+        "next_observations": buffer.next_observations[:rows],
+        "rewards": buffer.rewards[:rows],
+        "dones": buffer.dones[:rows],
+        "timeouts": buffer.timeouts[:rows],
+    }
+    return {key: value.reshape(rows * buffer.n_envs, *value.shape[2:]) for key, value in out.items()}
+
+
+def check_buffer_spaces(buffer: ReplayBuffer, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+    """
+    Check that a buffer can feed a model with these spaces: a plain ``ReplayBuffer`` with matching shapes.
+
+    :param buffer: the dataset
+    :param observation_space: the model's (env's) observation space
+    :param action_space: the model's (env's) action space
+    """
+    if isinstance(buffer, DictReplayBuffer) or not isinstance(buffer, ReplayBuffer):
+        raise DatasetError(f"a dataset must be a flat SB3 ReplayBuffer, got {type(buffer).__name__}")
+    if buffer.optimize_memory_usage:
+        raise DatasetError(
+            "buffers made with optimize_memory_usage=True cannot be datasets: their newest transition has no next "
+            "observation and SB3 rewrites their last done flag; re-create the buffer with optimize_memory_usage=False"
+        )
+    obs_shape, act_shape = tuple(buffer.obs_shape), (buffer.action_dim,)
+    if obs_shape != tuple(observation_space.shape):
+        raise DatasetError(
+            f"dataset observations have shape {obs_shape} but the env's observation space has shape "
+            f"{tuple(observation_space.shape)}"
+        )
+    if act_shape != (int(np.prod(action_space.shape)),):
+        raise DatasetError(
+            f"dataset actions have shape {act_shape} but the env's action space has shape {tuple(action_space.shape)}"
+        )
+
+
+def check_buffer_data(buffer: ReplayBuffer, batch_size: int | None = None) -> None:
+    """
+    Check that a buffer holds trainable data: not empty, at least ``batch_size`` transitions, every value finite,
+    actions inside SB3's scaled range [-1, 1].
+
+    :param buffer: the dataset
+    :param batch_size: the mini-batch size it must supply, if any
+    """
+    size = n_transitions(buffer)
+    if size == 0:
+        raise DatasetError("the dataset is empty: it holds no transitions")
+    if batch_size is not None and batch_size > size:
+        raise DatasetError(f"batch_size={batch_size} is larger than the dataset ({size} transitions)")
+    for name, values in _fields(buffer).items():
+        bad = int(np.size(values) - np.count_nonzero(np.isfinite(values)))
+        if bad:
+            raise DatasetError(f"the dataset's {name} hold {bad} non-finite values (NaN or inf)")
+    actions = _fields(buffer)["actions"]
+    worst = float(np.abs(actions).max())
+    if worst > 1.0 + 1e-6:
+        raise DatasetError(
+            f"dataset actions reach magnitude {worst:.3g}, outside SB3's scaled range [-1, 1]: buffers hold actions "
+            "scaled with policy.scale_action, scale env actions before adding them"
+        )
+
+
+class TensorDataset:
+    """
+    A buffer's transitions held as one contiguous tensor on the training device, sampled with a torch generator.
+
+    Each row packs ``obs | action | next_obs | reward | done``, so one gather per mini-batch replaces SB3's per-step
+    numpy indexing and host-to-device copies; ``done`` already excludes time-limit ends (Appendix D). The tensor is
+    rebuilt from the buffer when the buffer has grown since the last sync (a buffer another agent is filling).
+
+    :param buffer: the dataset (never written to)
+    :param device: the training device
+    :param generator: the torch generator that draws the mini-batch indices
+    """
+
+    def __init__(self, buffer: ReplayBuffer, device: th.device, generator: th.Generator) -> None:
+        self.buffer = buffer
+        self.device = device
+        self.generator = generator
+        self.obs_shape = tuple(buffer.obs_shape)
+        self.obs_dim = int(np.prod(self.obs_shape))
+        self.action_dim = int(buffer.action_dim)
+        self._version: tuple[int, bool] | None = None
+        self.data = th.empty((0, 2 * self.obs_dim + self.action_dim + 2), device=device)
+        self.sync()
+
+    def __len__(self) -> int:
+        return self.data.shape[0]
+
+    def sync(self) -> None:
+        """Re-read the buffer if transitions were added since the last sync."""
+        version = (self.buffer.pos, self.buffer.full)
+        if version == self._version:
+            return
+        fields = _fields(self.buffer)
+        size = fields["rewards"].shape[0]
+        # Time-limit ends bootstrap like any other step; only real terminal states cut the target (Eq. 12).
+        dones = (
+            fields["dones"] * (1.0 - fields["timeouts"]) if self.buffer.handle_timeout_termination else fields["dones"]
+        )
+        columns = [
+            fields["observations"].reshape(size, self.obs_dim),
+            fields["actions"].reshape(size, self.action_dim),
+            fields["next_observations"].reshape(size, self.obs_dim),
+            fields["rewards"].reshape(size, 1),
+            dones.reshape(size, 1),
+        ]
+        packed = np.concatenate([np.asarray(column, dtype=np.float32) for column in columns], axis=1)
+        self.data = th.from_numpy(packed).to(self.device)
+        self._version = version
+
+    def sample(self, batch_size: int) -> ReplayBufferSamples:
+        """
+        Draw a mini-batch uniformly with replacement.
+
+        :param batch_size: number of transitions
+        :return: SB3's ``ReplayBufferSamples`` (rewards and dones of shape (batch_size, 1))
+        """
+        if len(self) == 0:
+            raise DatasetError("the dataset is empty: it holds no transitions")
+        index = th.randint(0, len(self), (batch_size,), device=self.device, generator=self.generator)
+        batch = self.data[index]
+        obs, actions, next_obs, rewards, dones = th.split(
+            batch, [self.obs_dim, self.action_dim, self.obs_dim, 1, 1], dim=1
+        )
+        return ReplayBufferSamples(
+            observations=obs.view(batch_size, *self.obs_shape),
+            actions=actions,
+            next_observations=next_obs.view(batch_size, *self.obs_shape),
+            dones=dones,
+            rewards=rewards,
+        )
+
+
+def _space_arrays(prefix: str, space: spaces.Box) -> dict[str, np.ndarray]:
+    return {f"{prefix}_low": np.asarray(space.low), f"{prefix}_high": np.asarray(space.high)}
+
+
+def save_npz(buffer: ReplayBuffer, path: str | os.PathLike, extras: dict[str, np.ndarray] | None = None) -> None:
+    """
+    Write a buffer as a pickle-free ``.npz`` (arrays plus a JSON header), atomically: a temporary file is written
+    and renamed, so an interrupted save never leaves a file that looks complete.
+
+    :param buffer: the buffer (Box observation and action spaces)
+    :param path: the ``.npz`` path
+    :param extras: further per-transition arrays to store beside the buffer's, keyed by name
+    """
+    if not isinstance(buffer.observation_space, spaces.Box) or not isinstance(buffer.action_space, spaces.Box):
+        raise DatasetError("the .npz format holds buffers with Box observation and action spaces")
+    if buffer.optimize_memory_usage:
+        raise DatasetError("buffers made with optimize_memory_usage=True cannot be saved as datasets")
+    rows = buffer.buffer_size if buffer.full else buffer.pos
+    header = {
+        "format": "sb3_bcq.replay_buffer",
+        "version": NPZ_FORMAT_VERSION,
+        "buffer_size": int(buffer.buffer_size),
+        "n_envs": int(buffer.n_envs),
+        "pos": int(buffer.pos),
+        "full": bool(buffer.full),
+        "handle_timeout_termination": bool(buffer.handle_timeout_termination),
+        "observation_dtype": np.dtype(buffer.observation_space.dtype).str,
+        "action_dtype": np.dtype(buffer.action_space.dtype).str,
+        "extras": sorted(extras or {}),
+    }
+    arrays: dict[str, Any] = {
+        "header": np.array(json.dumps(header)),
+        "observations": buffer.observations[:rows],
+        "next_observations": buffer.next_observations[:rows],
+        "actions": buffer.actions[:rows],
+        "rewards": buffer.rewards[:rows],
+        "dones": buffer.dones[:rows],
+        "timeouts": buffer.timeouts[:rows],
+        **_space_arrays("observation", buffer.observation_space),
+        **_space_arrays("action", buffer.action_space),
+    }
+    for name, value in (extras or {}).items():
+        arrays[f"extra_{name}"] = np.asarray(value)
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def load_npz(path: str | os.PathLike, with_extras: bool = False) -> Any:
+    """
+    Read a buffer written by :func:`save_npz`, without unpickling anything.
+
+    :param path: the ``.npz`` path
+    :param with_extras: also return the extra per-transition arrays
+    :return: the buffer, or ``(buffer, extras)`` when ``with_extras``
+    """
+    with np.load(path, allow_pickle=False) as data:
+        header = json.loads(str(data["header"]))
+        if header.get("format") != "sb3_bcq.replay_buffer":
+            raise DatasetError(f"{str(path)!r} is not an sb3_bcq replay buffer file")
+        obs_space = spaces.Box(
+            data["observation_low"], data["observation_high"], dtype=np.dtype(header["observation_dtype"])
+        )
+        act_space = spaces.Box(data["action_low"], data["action_high"], dtype=np.dtype(header["action_dtype"]))
+        buffer = ReplayBuffer(
+            header["buffer_size"] * header["n_envs"],
+            obs_space,
+            act_space,
+            device="cpu",
+            n_envs=header["n_envs"],
+            handle_timeout_termination=header["handle_timeout_termination"],
+        )
+        rows = data["rewards"].shape[0]
+        for name in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+            getattr(buffer, name)[:rows] = data[name]
+        buffer.pos, buffer.full = header["pos"], header["full"]
+        extras = {name: data[f"extra_{name}"] for name in header["extras"]}
+    return (buffer, extras) if with_extras else buffer

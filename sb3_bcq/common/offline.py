@@ -1,0 +1,236 @@
+"""The one offline training loop of the package, shared by BCQ and every offline baseline.
+
+:class:`OfflineAlgorithm` is a mixin placed before an SB3 off-policy algorithm in the bases
+(``class BCQ(OfflineAlgorithm, OffPolicyAlgorithm)``). It attaches a fixed dataset instead of an empty replay
+buffer, and replaces SB3's collect-then-train ``learn()`` with a loop of gradient steps that never steps, nor
+resets, the env. Callbacks, the progress bar and the logger keep their SB3 meaning, with one time step being one
+gradient step.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from typing import Any, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common import utils
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.type_aliases import MaybeCallback
+
+from sb3_bcq.common.buffers import (
+    DatasetError,
+    DatasetSource,
+    TensorDataset,
+    check_buffer_data,
+    check_buffer_spaces,
+    dataset_path,
+    load_buffer,
+)
+
+SelfOffline = TypeVar("SelfOffline", bound="OfflineAlgorithm")
+
+# Stands in for the replay buffer while SB3's OffPolicyAlgorithm._setup_model runs: that method allocates
+# ``buffer_size`` rows whenever it finds no buffer, which a model loaded for acting must not pay for.
+_NO_ALLOCATION = object()
+
+
+def reject_online_arguments(**arguments: Any) -> None:
+    """
+    Raise for arguments that only mean something when the algorithm collects its own data.
+
+    :param arguments: name -> value; every value other than None is an error
+    """
+    given = sorted(name for name, value in arguments.items() if value is not None)
+    if given:
+        raise ValueError(
+            f"{', '.join(given)} mean nothing offline: the algorithm trains from a fixed dataset and never steps the "
+            "env (one time step is one gradient step); remove them"
+        )
+
+
+class OfflineAlgorithm:
+    """
+    Offline training for an SB3 off-policy algorithm: a fixed dataset, a gradient-step loop, no env interaction.
+
+    The dataset is the ``replay_buffer`` attribute: an SB3 ``ReplayBuffer`` (or a path that
+    :func:`~sb3_bcq.common.buffers.load_buffer` reads) which is validated against the model's spaces, sampled
+    through a :class:`~sb3_bcq.common.buffers.TensorDataset`, and never written to.
+    """
+
+    # Provided by the SB3 algorithm this mixin is combined with.
+    replay_buffer: Any
+    observation_space: spaces.Space
+    action_space: spaces.Space
+    device: th.device
+    seed: int | None
+    batch_size: int
+    num_timesteps: int
+    _n_updates: int
+
+    dataset_path: str | None = None
+    _dataset: TensorDataset | None = None
+    _dataset_generator: th.Generator | None = None
+
+    def _setup_model(self) -> None:
+        source = self.replay_buffer
+        self.replay_buffer = _NO_ALLOCATION
+        super()._setup_model()  # type: ignore[misc]
+        self.replay_buffer = None
+        if source is not None:
+            self.set_dataset(source)
+
+    def set_dataset(self, source: DatasetSource) -> None:
+        """
+        Attach the dataset to train from. Its shapes are checked at once; its content (empty, non-finite,
+        smaller than a mini-batch) when it is not empty, and again at the start of ``learn()``, since a buffer that
+        another agent fills may start empty.
+
+        :param source: an SB3 ``ReplayBuffer``, a ``.pkl``/``.npz`` path, or a dataset folder
+        """
+        buffer = load_buffer(source)
+        check_buffer_spaces(buffer, self.observation_space, self.action_space)
+        if buffer.full or buffer.pos > 0:
+            check_buffer_data(buffer)
+        self.replay_buffer = buffer
+        self.dataset_path = dataset_path(source)
+        self._dataset = None
+
+    def load_replay_buffer(self, path: str | os.PathLike, truncate_last_traj: bool = True) -> None:
+        """
+        Attach a dataset from disk (SB3's name for it). Accepts SB3's pickle, our ``.npz``, or a dataset folder.
+
+        :param path: the dataset's path
+        :param truncate_last_traj: kept for SB3 compatibility; meaningless for a fixed dataset
+        """
+        del truncate_last_traj
+        self.set_dataset(path)
+
+    def _training_data(self, batch_size: int) -> TensorDataset:
+        """The dataset as sampled tensors, re-synced if the buffer has grown since the last call."""
+        if self.replay_buffer is None:
+            raise DatasetError(
+                "no dataset to train from: pass replay_buffer=... to the constructor or to load(), or call "
+                "set_dataset()"
+            )
+        if self._dataset is None:
+            if self._dataset_generator is None:
+                seed = self.seed if self.seed is not None else int(np.random.randint(2**31 - 1))
+                self._dataset_generator = th.Generator(device=self.device).manual_seed(seed)
+            self._dataset = TensorDataset(self.replay_buffer, self.device, self._dataset_generator)
+        self._dataset.sync()
+        if len(self._dataset) < batch_size:
+            raise DatasetError(f"batch_size={batch_size} is larger than the dataset ({len(self._dataset)} transitions)")
+        return self._dataset
+
+    def _ensure_logger(self) -> None:
+        # train() may be called from outside learn() (the concurrent setting): give it a logger that keeps the
+        # records without writing anywhere, unless the user set one.
+        if not hasattr(self, "_logger"):
+            self.set_logger(configure(folder=None, format_strings=[]))  # type: ignore[attr-defined]
+
+    def _record_losses(self, losses: dict[str, list[th.Tensor]]) -> None:
+        """
+        Check every recorded loss for finiteness and log their means under ``train/<name>``.
+
+        One host transfer per call; a non-finite value stops training with an error naming the loss and the step.
+
+        :param losses: name -> one 0-d tensor per gradient step of this call
+        """
+        names = list(losses)
+        if not names or not losses[names[0]]:
+            return
+        values = th.stack([th.stack(losses[name]) for name in names]).detach().cpu().numpy()
+        finite = np.isfinite(values)
+        if not finite.all():
+            bad = np.argwhere(~finite)  # (loss, step) pairs, loss-major: the earliest step, first loss of that step
+            row, col = bad[np.argmin(bad[:, 1])]
+            step = self._n_updates - values.shape[1] + int(col) + 1
+            raise FloatingPointError(
+                f"{type(self).__name__}: {names[row]} became non-finite ({values[row, col]}) at gradient step {step}; "
+                "training stopped. Lower the learning rate or check the dataset's scale."
+            )
+        for name, row_values in zip(names, values, strict=True):
+            self.logger.record_mean(f"train/{name}", float(row_values.mean()))  # type: ignore[attr-defined]
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")  # type: ignore[attr-defined]
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, Any]:
+        # SB3's version resets the env to start collecting; offline training must leave the env as it is.
+        self.start_time = time.time_ns()
+        if self.ep_info_buffer is None or reset_num_timesteps:  # type: ignore[has-type]
+            self.ep_info_buffer = deque(maxlen=self._stats_window_size)  # type: ignore[attr-defined]
+            self.ep_success_buffer = deque(maxlen=self._stats_window_size)  # type: ignore[attr-defined]
+        if reset_num_timesteps:
+            self.num_timesteps = 0
+            self._episode_num = 0
+        else:
+            total_timesteps += self.num_timesteps
+        self._total_timesteps = total_timesteps
+        self._num_timesteps_at_start = self.num_timesteps
+        if not self._custom_logger:  # type: ignore[attr-defined]
+            self._logger = utils.configure_logger(
+                self.verbose,  # type: ignore[attr-defined]
+                self.tensorboard_log,  # type: ignore[attr-defined]
+                tb_log_name,
+                reset_num_timesteps,
+            )
+        callback = self._init_callback(callback, progress_bar)  # type: ignore[attr-defined]
+        return total_timesteps, callback
+
+    def learn(
+        self: SelfOffline,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str = "run",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfOffline:
+        """
+        Train for ``total_timesteps`` gradient steps on the dataset. The env is never stepped; callbacks are called
+        once per gradient step, so ``EvalCallback(eval_freq=5000)`` evaluates every 5000 gradient steps.
+
+        :param total_timesteps: number of gradient steps
+        :param callback: SB3 callback(s) called after every gradient step
+        :param log_interval: dump the logger every this many gradient steps (0: never)
+        :param tb_log_name: name of the tensorboard run
+        :param reset_num_timesteps: start counting from zero (False: continue a previous ``learn()``)
+        :param progress_bar: show SB3's progress bar (tqdm and rich)
+        :return: the trained model
+        """
+        if total_timesteps < 0:
+            raise ValueError(f"total_timesteps must be non-negative, got {total_timesteps}")
+        if self.replay_buffer is None:
+            raise DatasetError(
+                "learn() has no dataset to train from: pass replay_buffer=... to the constructor or to load(), or "
+                "call set_dataset()"
+            )
+        check_buffer_data(self.replay_buffer, self.batch_size)
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        while self.num_timesteps < total_timesteps:
+            self.train(gradient_steps=1, batch_size=self.batch_size)  # type: ignore[attr-defined]
+            self.num_timesteps += 1
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)  # type: ignore[attr-defined]
+            callback.update_locals(locals())
+            if not callback.on_step():
+                break
+            if log_interval > 0 and self.num_timesteps % log_interval == 0:
+                self.dump_logs()  # type: ignore[attr-defined]
+        callback.on_training_end()
+        return self
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_dataset", "_dataset_generator"]  # type: ignore[misc]
