@@ -1,6 +1,27 @@
-"""sb3_bcq: Batch-Constrained deep Q-learning (BCQ) and its offline baselines for Stable-Baselines3."""
+"""sb3_bcq: Batch-Constrained deep Q-learning (BCQ) and its offline baselines for Stable-Baselines3.
 
-from sb3_bcq.bcq import BCQ
+The algorithms are imported on first use, so that torch-free parts (``sb3_bcq.tabular``) start quickly.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
 from sb3_bcq.version import __version__
 
-__all__ = ["BCQ", "__version__"]
+_EXPORTS = {
+    "BCQ": "sb3_bcq.bcq",
+}
+
+__all__ = ["__version__", *_EXPORTS]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'sb3_bcq' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

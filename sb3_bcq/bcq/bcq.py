@@ -225,12 +225,6 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         """Algorithm 1's last line: ψ' ← τ ψ + (1 - τ) ψ'."""
         polyak_update(self.value.parameters(), self.value_target.parameters(), self.tau)
 
-    @staticmethod
-    def _step(optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         """
         Run ``gradient_steps`` iterations of Algorithm 1 on mini-batches of the dataset, in the algorithm's order:
@@ -251,17 +245,17 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
             data = dataset.sample(batch_size)
 
             vae_loss, reconstruction_loss, kl = self.vae_loss(data.observations, data.actions)
-            self._step(self.vae.optimizer, vae_loss)
+            self._optimize("vae_loss", self.vae.optimizer, vae_loss)
 
             critic_loss, q = self.critic_loss(data)
-            self._step(self.critic.optimizer, critic_loss)
+            self._optimize("critic_loss", self.critic.optimizer, critic_loss)
 
             actor_loss = self.perturbation_loss(data.observations)
-            self._step(self.actor.optimizer, actor_loss)
+            self._optimize("actor_loss", self.actor.optimizer, actor_loss)
 
             value_states = data.observations if self.value_states == "current" else data.next_observations
             value_loss = self.value_loss(value_states)
-            self._step(self.value.optimizer, value_loss)
+            self._optimize("value_loss", self.value.optimizer, value_loss)
 
             self.update_target()
             self._n_updates += 1

@@ -52,6 +52,24 @@ def reject_online_arguments(**arguments: Any) -> None:
         )
 
 
+# --- Construction shared by every offline algorithm (BCQ and the baselines) ----------------------------------------
+
+
+def check_offline_spaces(observation_space: spaces.Space, action_space: spaces.Space, algorithm: str) -> None:
+    """
+    Raise unless the spaces are the ones every offline algorithm here trains on: a continuous (Box) action space,
+    whose actions the datasets store scaled to [-1, 1], and a Box observation space, which datasets store flat.
+
+    :param observation_space: the model's observation space
+    :param action_space: the model's action space
+    :param algorithm: the algorithm's name, for the error
+    """
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(f"{algorithm} needs a continuous (Box) action space, got {action_space}")
+    if not isinstance(observation_space, spaces.Box):
+        raise ValueError(f"{algorithm}'s MlpPolicy needs a Box observation space, got {observation_space}")
+
+
 class OfflineAlgorithm:
     """
     Offline training for an SB3 off-policy algorithm: a fixed dataset, a gradient-step loop, no env interaction.
@@ -82,6 +100,39 @@ class OfflineAlgorithm:
         self.replay_buffer = None
         if source is not None:
             self.set_dataset(source)
+
+    # --- Construction shared by every offline algorithm ------------------------------------------------------------
+
+    def _init_offline(self, env: Any, replay_buffer: DatasetSource | None, init_setup_model: bool) -> None:
+        """
+        Finish an offline algorithm's constructor, called last, once the SB3 constructor has run without building
+        the networks and the algorithm's own attributes are set: take the spaces from the dataset when there is no
+        env, check spaces and the shared hyper-parameters, attach the dataset, build the networks.
+
+        :param env: the env given to the constructor (None: the spaces are the dataset's)
+        :param replay_buffer: the dataset given to the constructor, or None (attach one later with ``set_dataset``)
+        :param init_setup_model: build the networks now (SB3's ``load`` passes False and builds them itself)
+        """
+        name = type(self).__name__
+        buffer = None if replay_buffer is None else load_buffer(replay_buffer)
+        if env is None and buffer is not None:
+            self.observation_space, self.action_space = buffer.observation_space, buffer.action_space
+            self.n_envs = 1
+        if env is not None or buffer is not None:
+            check_offline_spaces(self.observation_space, self.action_space, name)
+        elif init_setup_model:
+            raise ValueError(f"{name} needs an env or a replay_buffer to know its observation and action spaces")
+        tau, gamma = getattr(self, "tau", 0.0), getattr(self, "gamma", 0.0)
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be positive, got {self.batch_size}")
+        if not 0.0 <= tau <= 1.0 or not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"tau and gamma must lie in [0, 1], got tau={tau}, gamma={gamma}")
+        self.replay_buffer = buffer
+        if init_setup_model:
+            self._setup_model()
+            self.dataset_path = None if replay_buffer is None else dataset_path(replay_buffer)
+
+    # --- The dataset ------------------------------------------------------------------------------------------------
 
     def set_dataset(self, source: DatasetSource) -> None:
         """
@@ -122,6 +173,8 @@ class OfflineAlgorithm:
                 self._dataset_generator = th.Generator(device=self.device).manual_seed(seed)
             self._dataset = TensorDataset(self.replay_buffer, self.device, self._dataset_generator)
         self._dataset.sync()
+        if len(self._dataset) == 0:
+            raise DatasetError("the dataset is empty: it holds no transitions")
         if len(self._dataset) < batch_size:
             raise DatasetError(f"batch_size={batch_size} is larger than the dataset ({len(self._dataset)} transitions)")
         return self._dataset
@@ -131,6 +184,25 @@ class OfflineAlgorithm:
         # records without writing anywhere, unless the user set one.
         if not hasattr(self, "_logger"):
             self.set_logger(configure(folder=None, format_strings=[]))  # type: ignore[attr-defined]
+
+    def _optimize(self, name: str, optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
+        """
+        One gradient step on ``loss``, refused when the loss is not finite, so that the parameters stay as they
+        were (the last finite model) and the error names the loss and the gradient step.
+
+        :param name: the loss's name in errors (its logger key)
+        :param optimizer: the optimizer of the parameters the loss trains
+        :param loss: a 0-d tensor
+        """
+        if not th.isfinite(loss):
+            raise FloatingPointError(
+                f"{type(self).__name__}: {name} became non-finite ({loss.item()}) at gradient step "
+                f"{self._n_updates + 1}; training stopped before applying it. Lower the learning rate or check the "
+                "dataset's scale."
+            )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
 
     def _record_losses(self, losses: dict[str, list[th.Tensor]]) -> None:
         """

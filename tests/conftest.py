@@ -1,0 +1,60 @@
+"""Shared fixtures: tiny datasets filled the way SB3 fills its own buffers."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
+
+SMALL_NET = {"net_arch": [32, 32]}
+
+
+def fill_random_buffer(env_id: str, n_steps: int, seed: int = 0, n_envs: int = 1) -> ReplayBuffer:
+    """A buffer of uniformly random actions, stored scaled to [-1, 1], time-limit ends marked as timeouts."""
+    envs = [gym.make(env_id) for _ in range(n_envs)]
+    buffer = ReplayBuffer(n_steps * n_envs, envs[0].observation_space, envs[0].action_space, device="cpu", n_envs=n_envs)
+    rng = np.random.default_rng(seed)
+    obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)])
+    low, high = envs[0].action_space.low, envs[0].action_space.high
+    for _ in range(n_steps):
+        scaled = rng.uniform(-1, 1, size=(n_envs, *envs[0].action_space.shape)).astype(np.float32)
+        next_obs, rewards, dones, infos, restart = [], [], [], [], []
+        for i, env in enumerate(envs):
+            o, r, terminated, truncated, _ = env.step(low + (scaled[i] + 1.0) * 0.5 * (high - low))
+            next_obs.append(o)
+            rewards.append(r)
+            dones.append(terminated or truncated)
+            infos.append({"TimeLimit.truncated": truncated and not terminated})
+            restart.append(terminated or truncated)
+        buffer.add(obs, np.stack(next_obs), scaled, np.array(rewards), np.array(dones), infos)
+        obs = np.stack(next_obs)
+        for i, env in enumerate(envs):
+            if restart[i]:
+                obs[i] = env.reset()[0]
+    return buffer
+
+
+@pytest.fixture(scope="session")
+def pendulum_buffer_master() -> ReplayBuffer:
+    return fill_random_buffer("Pendulum-v1", 450)
+
+
+@pytest.fixture
+def pendulum_buffer(pendulum_buffer_master: ReplayBuffer) -> ReplayBuffer:
+    """A fresh copy per test, so no test sees another's changes."""
+    import copy
+
+    return copy.deepcopy(pendulum_buffer_master)
+
+
+@pytest.fixture
+def pendulum_env() -> gym.Env:
+    return gym.make("Pendulum-v1")
+
+
+@pytest.fixture(autouse=True)
+def _few_threads() -> None:
+    # Tiny networks run fastest on one thread, and the CI machine has two cores for everything.
+    th.set_num_threads(1)

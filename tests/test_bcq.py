@@ -1,0 +1,312 @@
+"""BCQ's updates against their equations, and the offline training loop's SB3 semantics."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+import torch.nn.functional as F
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+
+from sb3_bcq import BCQ
+from tests.conftest import SMALL_NET
+
+
+def make_model(buffer, env="Pendulum-v1", **kwargs) -> BCQ:
+    kwargs.setdefault("policy_kwargs", SMALL_NET)
+    kwargs.setdefault("seed", 0)
+    return BCQ("MlpPolicy", env, replay_buffer=buffer, **kwargs)
+
+
+def fixed_batch(model: BCQ, size: int = 8) -> ReplayBufferSamples:
+    return model._training_data(size).sample(size)
+
+
+def test_paper_defaults(pendulum_buffer):
+    model = BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer)
+    policy = model.policy
+    assert (model.learning_rate, model.batch_size, model.gamma, model.tau) == (1e-3, 100, 0.99, 0.005)
+    assert model.n_value_samples == 10 and model.value_states == "current"
+    assert policy.net_arch == [400, 300] and policy.vae_net_arch == [400, 300]
+    assert policy.phi == 0.05 and policy.latent_clip == 0.5 and policy.n_action_samples == 100
+    assert policy.latent_dim == 2 * 1 and model.kl_weight == pytest.approx(1 / 2)
+    hidden = [m.out_features for m in policy.value.net if isinstance(m, th.nn.Linear)]
+    assert hidden == [400, 300, 1]
+    assert all(isinstance(opt, th.optim.Adam) for opt in model._optimizers)
+    assert all(group["lr"] == 1e-3 for opt in model._optimizers for group in opt.param_groups)
+
+
+def test_kl_of_standard_normal_is_zero(pendulum_buffer):
+    model = make_model(pendulum_buffer)
+    obs, actions = th.zeros(4, 3), th.zeros(4, 1)
+    zeros = th.zeros(4, model.policy.latent_dim)
+    model.vae.encode = lambda o, a: (zeros, zeros)  # μ = 0, log σ = 0
+    _, _, kl = model.vae_loss(obs, actions)
+    assert kl.item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_vae_loss_matches_hand_computation(pendulum_buffer):
+    model = make_model(pendulum_buffer)
+    data = fixed_batch(model)
+    th.manual_seed(3)
+    loss, reconstruction_loss, kl = model.vae_loss(data.observations, data.actions)
+    th.manual_seed(3)
+    mean, log_std = model.vae.encode(data.observations, data.actions)
+    z = mean + log_std.exp() * th.randn_like(mean)
+    decoded = model.vae.decoder(th.cat([data.observations, z], dim=1))
+    expected_rec = ((decoded - data.actions) ** 2).sum(dim=1).mean()
+    sigma2 = log_std.exp() ** 2
+    expected_kl = (-0.5 * (1 + th.log(sigma2) - mean**2 - sigma2).sum(dim=1)).mean()
+    assert reconstruction_loss.item() == pytest.approx(expected_rec.item(), rel=1e-5)
+    assert kl.item() == pytest.approx(expected_kl.item(), rel=1e-5)
+    assert loss.item() == pytest.approx((expected_rec + expected_kl / model.policy.latent_dim).item(), rel=1e-5)
+
+
+def test_critic_target_uses_target_value_and_terminals(pendulum_buffer):
+    model = make_model(pendulum_buffer)
+    data = fixed_batch(model)
+    dones = th.zeros_like(data.dones)
+    dones[::2] = 1.0
+    data = data._replace(dones=dones)
+    loss, q = model.critic_loss(data)
+    v_next = model.value_target(data.next_observations)
+    target = data.rewards + (1 - dones) * 0.99 * v_next
+    assert th.allclose(q, model.critic(data.observations, data.actions)[0])
+    assert loss.item() == pytest.approx(F.mse_loss(q, target).item(), rel=1e-5)
+    # A terminal transition's target is its reward alone (Eq. 12).
+    with th.no_grad():
+        model.value_target.net[-1].bias.add_(100.0)
+    loss_shifted, _ = model.critic_loss(data)
+    target_shifted = data.rewards + (1 - dones) * 0.99 * model.value_target(data.next_observations)
+    assert th.equal(target_shifted[::2], data.rewards[::2])
+    assert loss_shifted.item() == pytest.approx(F.mse_loss(q, target_shifted).item(), rel=1e-5)
+
+
+def test_perturbation_bounded_by_phi_and_actions_in_range(pendulum_buffer):
+    model = make_model(pendulum_buffer, policy_kwargs={**SMALL_NET, "phi": 0.05})
+    with th.no_grad():
+        for param in model.actor.parameters():
+            param.mul_(50.0)  # drive the tanh into saturation
+        obs = th.randn(256, 3) * 5
+        actions = th.empty(256, 1).uniform_(-0.9, 0.9)
+        perturbed = model.actor(obs, actions)
+        decoded = model.vae.decode(obs)
+    assert (perturbed - actions).abs().max().item() <= 0.05 + 1e-6
+    assert (perturbed - actions).abs().max().item() > 0.04  # saturated: the bound is reached, not just respected
+    assert decoded.abs().max().item() <= 1.0
+
+
+def test_prior_latent_is_clipped(pendulum_buffer):
+    model = make_model(pendulum_buffer)
+    seen = {}
+    handle = model.vae.decoder.register_forward_pre_hook(lambda m, args: seen.update(latent=args[0][:, 3:]))
+    model.vae.decode(th.zeros(5000, 3))
+    handle.remove()
+    assert seen["latent"].abs().max().item() == pytest.approx(0.5)
+
+
+def test_perturbation_loss_is_eq10(pendulum_buffer):
+    model = make_model(pendulum_buffer)
+    obs = fixed_batch(model).observations
+    th.manual_seed(1)
+    loss = model.perturbation_loss(obs)
+    th.manual_seed(1)
+    sampled = model.vae.decode(obs)
+    expected = -model.critic(obs, model.actor(obs, sampled))[0].mean()
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
+
+
+@pytest.mark.parametrize("value_states", ["current", "next"])
+def test_value_loss_is_eq11(pendulum_buffer, value_states):
+    model = make_model(pendulum_buffer, value_states=value_states, n_value_samples=4)
+    obs = fixed_batch(model).observations
+    th.manual_seed(2)
+    loss = model.value_loss(obs)
+    th.manual_seed(2)
+    targets = []
+    states = obs.repeat_interleave(4, dim=0)
+    candidates = model.actor(states, model.vae.decode(states))
+    q = model.critic(states, candidates)[0].view(-1, 4)
+    targets = q.max(dim=1, keepdim=True).values
+    expected = F.mse_loss(model.value(obs), targets)
+    assert loss.item() == pytest.approx(expected.item(), rel=1e-5)
+
+
+def test_value_states_choose_s_or_next_s(pendulum_buffer):
+    model = make_model(pendulum_buffer, value_states="next")
+    seen = []
+    model.value_loss = lambda obs: seen.append(obs) or th.zeros((), requires_grad=True)
+    batches = []
+    sample = model._training_data(100).sample
+
+    def record(n):
+        batches.append(sample(n))
+        return batches[-1]
+
+    model._training_data(100).sample = record
+    model.train(1, 100)
+    assert th.equal(seen[0], batches[0].next_observations)
+
+
+def test_target_update_rate(pendulum_buffer):
+    model = make_model(pendulum_buffer, tau=0.25)
+    with th.no_grad():
+        for param in model.value.parameters():
+            param.add_(1.0)
+    before = [p.clone() for p in model.value_target.parameters()]
+    model.update_target()
+    for old, online, new in zip(before, model.value.parameters(), model.value_target.parameters(), strict=True):
+        assert th.allclose(new, 0.25 * online + 0.75 * old)
+
+
+def test_timeouts_are_not_terminal(pendulum_buffer):
+    model = make_model(pendulum_buffer)
+    data = model._training_data(1).data
+    assert pendulum_buffer.timeouts.sum() == 2 and pendulum_buffer.dones.sum() == 2  # Pendulum only times out
+    assert data[:, -1].sum().item() == 0.0
+
+
+class CountingWrapper(gym.Wrapper):
+    def __init__(self, env):
+        super().__init__(env)
+        self.steps = self.resets = 0
+
+    def step(self, action):
+        self.steps += 1
+        return super().step(action)
+
+    def reset(self, **kwargs):
+        self.resets += 1
+        return super().reset(**kwargs)
+
+
+def test_learn_leaves_env_and_buffer_untouched(pendulum_buffer):
+    env = CountingWrapper(gym.make("Pendulum-v1"))
+    before = {name: getattr(pendulum_buffer, name).copy() for name in ("observations", "actions", "rewards", "dones")}
+    state = (pendulum_buffer.pos, pendulum_buffer.full)
+    model = make_model(pendulum_buffer, env=env)
+    model.learn(20)
+    assert (env.steps, env.resets) == (0, 0)
+    assert model.num_timesteps == 20 and model._n_updates == 20
+    for name, values in before.items():
+        assert np.array_equal(getattr(pendulum_buffer, name), values), name
+    assert (pendulum_buffer.pos, pendulum_buffer.full) == state
+
+
+def test_callbacks_fire_on_gradient_steps(pendulum_buffer, tmp_path):
+    model = make_model(pendulum_buffer)
+    calls = []
+
+    class Recorder(BaseCallback):
+        def _on_step(self):
+            calls.append(self.model.num_timesteps)
+            return self.model.num_timesteps < 25  # stop early: learn() must honour it
+
+    eval_cb = EvalCallback(gym.make("Pendulum-v1"), eval_freq=10, n_eval_episodes=1, log_path=str(tmp_path))
+    ckpt = CheckpointCallback(save_freq=10, save_path=str(tmp_path / "ckpt"))
+    model.learn(40, callback=[Recorder(), eval_cb, ckpt])
+    assert calls == list(range(1, 26))
+    assert list(np.load(tmp_path / "evaluations.npz")["timesteps"]) == [10, 20]
+    assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == ["rl_model_10_steps.zip", "rl_model_20_steps.zip"]
+
+
+def test_progress_bar_and_logger_keys(pendulum_buffer, tmp_path):
+    model = make_model(pendulum_buffer)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(10, progress_bar=True, log_interval=5)
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    for key in ("vae_loss", "critic_loss", "actor_loss", "value_loss", "q_mean"):
+        assert f"train/{key}" in header
+    assert "time/fps" in header
+
+
+def test_train_from_outside_on_a_growing_buffer(pendulum_buffer):
+    source = pendulum_buffer
+    growing = ReplayBuffer(200, source.observation_space, source.action_space, device="cpu")
+
+    def add(rows):
+        for i in rows:
+            info = {"TimeLimit.truncated": bool(source.timeouts[i, 0])}
+            growing.add(source.observations[i], source.next_observations[i], source.actions[i], source.rewards[i],
+                        source.dones[i], [info])
+
+    add(range(50))
+    model = make_model(growing, batch_size=16)
+    model.train(gradient_steps=3, batch_size=16)  # no learn(), no logger set
+    assert model._n_updates == 3 and len(model._training_data(16)) == 50
+    add(range(50, 120))  # the behavioural agent adds to the buffer: the next train() sees the new rows
+    model.train(gradient_steps=2, batch_size=16)
+    assert len(model._training_data(16)) == 120
+    assert model.logger.name_to_value["train/n_updates"] == 5
+
+
+def test_predict_is_vectorised_and_in_env_units(pendulum_buffer):
+    model = make_model(pendulum_buffer)
+    obs = np.stack([model.observation_space.sample() for _ in range(7)])
+    actions, _ = model.predict(obs, deterministic=True)
+    assert actions.shape == (7, 1)
+    assert np.all(np.abs(actions) <= 2.0)
+    again, _ = model.predict(obs, deterministic=True)
+    assert np.array_equal(actions, again)
+    single, _ = model.predict(obs[0], deterministic=True)
+    assert single.shape == (1,) and np.allclose(single, actions[0], atol=1e-6)
+    # One pass for all states: the critic scores batch × n_action_samples candidates at once.
+    seen = []
+    handle = model.critic.q_networks[0].register_forward_hook(lambda m, i, o: seen.append(o.shape[0]))
+    model.predict(obs, deterministic=False)
+    handle.remove()
+    assert seen == [7 * 100]
+
+
+def test_predict_picks_the_best_scored_candidate(pendulum_buffer):
+    model = make_model(pendulum_buffer)
+    obs = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(3)]))
+    with th.no_grad():
+        chosen = model.policy.select_action(obs, model.policy.fixed_latents)
+        states = obs.repeat_interleave(100, dim=0)
+        candidates = model.actor(states, model.vae.decode(states, model.policy.fixed_latents.repeat(3, 1)))
+        scores = model.critic(states, candidates)[0].view(3, 100)
+        best = candidates.view(3, 100, 1)[th.arange(3), scores.argmax(dim=1)]
+    assert th.allclose(chosen, best)
+
+
+def test_evaluate_policy_on_a_vec_env(pendulum_buffer):
+    model = make_model(pendulum_buffer)
+    venv = make_vec_env("Pendulum-v1", n_envs=2, seed=1)
+    mean, std = evaluate_policy(model, venv, n_eval_episodes=2)
+    assert np.isfinite(mean) and mean < 0
+
+
+def _params(model):
+    return {k: v.clone() for k, v in model.policy.state_dict().items()}
+
+
+def test_seeded_runs_are_reproducible(pendulum_buffer):
+    first = make_model(pendulum_buffer, seed=7)
+    first.learn(15)
+    second = make_model(pendulum_buffer, seed=7)
+    second.learn(15)
+    third = make_model(pendulum_buffer, seed=8)
+    third.learn(15)
+    a, b, c = _params(first), _params(second), _params(third)
+    assert all(th.equal(a[k], b[k]) for k in a)
+    assert not all(th.equal(a[k], c[k]) for k in a)
+
+
+def test_non_finite_loss_stops_training_before_the_step(pendulum_buffer):
+    pendulum_buffer.rewards[:] = 3e38  # finite, but its square is not
+    model = make_model(pendulum_buffer)
+    with pytest.raises(FloatingPointError, match=r"critic_loss became non-finite .* at gradient step 1"):
+        model.learn(5)
+    assert all(th.isfinite(p).all() for p in model.critic.parameters())  # the step was refused, not applied
+
+
+def test_value_states_validated(pendulum_buffer):
+    with pytest.raises(ValueError, match="value_states"):
+        make_model(pendulum_buffer, value_states="both")

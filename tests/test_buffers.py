@@ -1,0 +1,160 @@
+"""Dataset sources, formats and the checks that reject data a model cannot train from."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.save_util import save_to_pkl
+
+from sb3_bcq import BCQ
+from sb3_bcq.common.buffers import DatasetError, TensorDataset, load_buffer, load_npz, save_npz
+from tests.conftest import SMALL_NET, fill_random_buffer
+
+FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def same_buffer(a: ReplayBuffer, b: ReplayBuffer) -> bool:
+    return (
+        all(np.array_equal(getattr(a, f), getattr(b, f)) and getattr(a, f).dtype == getattr(b, f).dtype for f in FIELDS)
+        and (a.pos, a.full, a.buffer_size, a.n_envs) == (b.pos, b.full, b.buffer_size, b.n_envs)
+        and a.observation_space == b.observation_space
+        and a.action_space == b.action_space
+    )
+
+
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "InvertedPendulum-v5"])
+def test_npz_round_trip_is_lossless(env_id, tmp_path):
+    buffer = fill_random_buffer(env_id, 60, n_envs=2)
+    extras = {"qpos": np.arange(120.0).reshape(120, 1)}
+    save_npz(buffer, tmp_path / "b.npz", extras=extras)
+    loaded, loaded_extras = load_npz(tmp_path / "b.npz", with_extras=True)
+    assert same_buffer(buffer, loaded)
+    assert np.array_equal(loaded_extras["qpos"], extras["qpos"])
+    assert not list(tmp_path.glob("*.tmp*"))  # the temporary file was renamed into place
+
+
+def test_full_circular_buffer_round_trip(tmp_path):
+    buffer = fill_random_buffer("Pendulum-v1", 30)
+    small = ReplayBuffer(20, buffer.observation_space, buffer.action_space, device="cpu")
+    for i in range(30):
+        small.add(buffer.observations[i], buffer.next_observations[i], buffer.actions[i], buffer.rewards[i],
+                  buffer.dones[i], [{"TimeLimit.truncated": False}])
+    assert small.full and small.pos == 10
+    save_npz(small, tmp_path / "b.npz")
+    assert same_buffer(small, load_npz(tmp_path / "b.npz"))
+
+
+def test_sources_pkl_npz_folder(pendulum_buffer, tmp_path):
+    save_to_pkl(tmp_path / "data" / "replay_buffer.pkl", pendulum_buffer)
+    assert same_buffer(load_buffer(tmp_path / "data"), pendulum_buffer)
+    assert same_buffer(load_buffer(str(tmp_path / "data" / "replay_buffer.pkl")), pendulum_buffer)
+    save_npz(pendulum_buffer, tmp_path / "data" / "replay_buffer.npz")
+    assert same_buffer(load_buffer(tmp_path / "data"), pendulum_buffer)  # the pickle-free file is preferred
+    with pytest.raises(FileNotFoundError, match="neither"):
+        load_buffer(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no dataset"):
+        load_buffer(tmp_path / "missing.pkl")
+
+
+def test_tensor_dataset_packs_rows_and_samples_with_its_generator(pendulum_buffer):
+    dataset = TensorDataset(pendulum_buffer, th.device("cpu"), th.Generator().manual_seed(0))
+    assert len(dataset) == 450
+    batch = dataset.sample(450)
+    rows = th.randint(0, 450, (450,), generator=th.Generator().manual_seed(0))
+    assert th.equal(batch.observations, th.as_tensor(pendulum_buffer.observations[:450, 0][rows.numpy()]))
+    assert th.equal(batch.rewards[:, 0], th.as_tensor(pendulum_buffer.rewards[:450, 0][rows.numpy()]))
+    assert batch.actions.shape == (450, 1) and batch.dones.shape == (450, 1)
+
+
+def test_multi_env_buffer_is_flattened():
+    buffer = fill_random_buffer("Pendulum-v1", 40, n_envs=3)
+    dataset = TensorDataset(buffer, th.device("cpu"), th.Generator().manual_seed(0))
+    assert len(dataset) == 120
+    expected = th.as_tensor(buffer.observations[:40].reshape(120, 3))
+    assert th.equal(dataset.data[:, :3], expected)
+
+
+# --- bad input: a clear error at construction or at the start of learn() -------------------------------------------
+
+
+def test_non_box_action_space_rejected(pendulum_buffer):
+    with pytest.raises(ValueError, match=r"continuous \(Box\) action space"):
+        BCQ("MlpPolicy", "CartPole-v1")
+
+
+def test_shape_mismatch_names_both_shapes():
+    buffer = fill_random_buffer("InvertedPendulum-v5", 20)
+    with pytest.raises(DatasetError, match=r"shape \(4,\) but the env's observation space has shape \(3,\)"):
+        BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=buffer)
+    env = gym.make("Pendulum-v1")
+    wide = ReplayBuffer(10, env.observation_space, gym.spaces.Box(-1, 1, (2,)), device="cpu")
+    with pytest.raises(DatasetError, match=r"actions have shape \(2,\) but the env's action space has shape \(1,\)"):
+        BCQ("MlpPolicy", env, replay_buffer=wide)
+
+
+def test_empty_buffer_rejected_at_learn(pendulum_env):
+    empty = ReplayBuffer(10, pendulum_env.observation_space, pendulum_env.action_space, device="cpu")
+    model = BCQ("MlpPolicy", pendulum_env, replay_buffer=empty, policy_kwargs=SMALL_NET)  # may fill later
+    with pytest.raises(DatasetError, match="empty"):
+        model.learn(1)
+    with pytest.raises(DatasetError, match="empty"):
+        model.train(1, 1)
+
+
+@pytest.mark.parametrize("field", ["observations", "rewards", "next_observations", "actions"])
+def test_non_finite_values_named_with_count(pendulum_buffer, field):
+    values = getattr(pendulum_buffer, field)
+    values[3] = np.nan
+    values[7] = np.inf
+    count = int(np.size(values[3]) + np.size(values[7]))
+    with pytest.raises(DatasetError, match=rf"{field} hold {count} non-finite"):
+        BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer)
+
+
+def test_unscaled_actions_rejected(pendulum_buffer):
+    pendulum_buffer.actions[:10] *= 2.0  # env units of Pendulum reach 2
+    pendulum_buffer.actions[0] = 1.9
+    with pytest.raises(DatasetError, match="scaled range"):
+        BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer)
+
+
+def test_batch_larger_than_data(pendulum_buffer):
+    model = BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer, batch_size=451, policy_kwargs=SMALL_NET)
+    with pytest.raises(DatasetError, match=r"batch_size=451 is larger than the dataset \(450 transitions\)"):
+        model.learn(1)
+
+
+def test_learn_without_dataset():
+    model = BCQ("MlpPolicy", "Pendulum-v1", policy_kwargs=SMALL_NET)
+    with pytest.raises(DatasetError, match="no dataset"):
+        model.learn(1)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"learning_starts": 100}, {"train_freq": 1}, {"action_noise": NormalActionNoise(np.zeros(1), np.ones(1))}],
+)
+def test_online_arguments_rejected(pendulum_buffer, kwargs):
+    with pytest.raises(ValueError, match="mean nothing offline"):
+        BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer, **kwargs)
+
+
+def test_memory_optimized_buffer_rejected(pendulum_env):
+    buffer = ReplayBuffer(
+        10, pendulum_env.observation_space, pendulum_env.action_space, optimize_memory_usage=True,
+        handle_timeout_termination=False,
+    )
+    with pytest.raises(DatasetError, match="optimize_memory_usage"):
+        BCQ("MlpPolicy", pendulum_env, replay_buffer=buffer)
+
+
+def test_no_env_takes_spaces_from_the_dataset(pendulum_buffer):
+    model = BCQ("MlpPolicy", None, replay_buffer=pendulum_buffer, policy_kwargs=SMALL_NET)
+    assert model.observation_space == pendulum_buffer.observation_space
+    model.learn(2)
+    with pytest.raises(ValueError, match="needs an env or a replay_buffer"):
+        BCQ("MlpPolicy", None)

@@ -1,0 +1,65 @@
+"""Save/load of BCQ: every network, the target, every optimizer; no dataset in the zip, no buffer allocated."""
+
+from __future__ import annotations
+
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from sb3_bcq import BCQ
+from sb3_bcq.common.buffers import save_npz
+from tests.conftest import SMALL_NET
+
+
+def trained(buffer, steps=12):
+    model = BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=buffer, policy_kwargs=SMALL_NET, seed=0)
+    model.learn(steps)
+    return model
+
+
+def test_round_trip_keeps_networks_target_and_optimizers(pendulum_buffer, tmp_path):
+    model = trained(pendulum_buffer)
+    model.save(tmp_path / "bcq.zip")
+    with zipfile.ZipFile(tmp_path / "bcq.zip") as archive:
+        names = set(archive.namelist())
+    assert {"policy.pth", "vae.optimizer.pth", "actor.optimizer.pth", "critic.optimizer.pth", "value.optimizer.pth"} <= names
+    loaded = BCQ.load(tmp_path / "bcq.zip")
+    assert loaded.replay_buffer is None  # no dataset in the zip and nothing allocated in its place
+    original, restored = model.policy.state_dict(), loaded.policy.state_dict()
+    assert set(original) == set(restored) and any(k.startswith("value_target.") for k in original)
+    assert all(th.equal(original[k], restored[k]) for k in original)
+    for name in ("vae", "actor", "critic", "value"):
+        a = getattr(model, name).optimizer.state_dict()["state"]
+        b = getattr(loaded, name).optimizer.state_dict()["state"]
+        assert all(th.equal(a[i]["exp_avg"], b[i]["exp_avg"]) and a[i]["step"] == b[i]["step"] for i in a), name
+    obs = np.stack([model.observation_space.sample() for _ in range(6)])
+    assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    th.manual_seed(5)
+    stochastic = model.predict(obs, deterministic=False)[0]
+    th.manual_seed(5)
+    assert np.array_equal(stochastic, loaded.predict(obs, deterministic=False)[0])
+    assert loaded.n_value_samples == model.n_value_samples and loaded.kl_weight == model.kl_weight
+
+
+def test_dataset_path_recorded_and_training_resumes(pendulum_buffer, tmp_path):
+    save_npz(pendulum_buffer, tmp_path / "data" / "replay_buffer.npz")
+    model = BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=tmp_path / "data", policy_kwargs=SMALL_NET, seed=0)
+    model.learn(10)
+    model.save(tmp_path / "bcq.zip")
+    loaded = BCQ.load(tmp_path / "bcq.zip", env=gym.make("Pendulum-v1"), replay_buffer=str(tmp_path / "data"))
+    assert loaded.dataset_path == str(tmp_path / "data")
+    steps_before = float(loaded.critic.optimizer.state_dict()["state"][0]["step"])
+    loaded.learn(5, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 15 and loaded._n_updates == 15
+    assert loaded.critic.optimizer.state_dict()["state"][0]["step"] == steps_before + 5
+
+
+def test_load_with_env_and_set_dataset_later(pendulum_buffer, tmp_path):
+    model = trained(pendulum_buffer, steps=3)
+    model.save(tmp_path / "bcq.zip")
+    loaded = BCQ.load(tmp_path / "bcq.zip", env=gym.make("Pendulum-v1"))
+    loaded.set_dataset(pendulum_buffer)
+    loaded.learn(2)
+    assert loaded.num_timesteps == 2
