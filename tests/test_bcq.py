@@ -310,3 +310,66 @@ def test_non_finite_loss_stops_training_before_the_step(pendulum_buffer):
 def test_value_states_validated(pendulum_buffer):
     with pytest.raises(ValueError, match="value_states"):
         make_model(pendulum_buffer, value_states="both")
+
+
+# --- the later variant: two critics with targets, a target perturbation model, no value network ----------------
+
+DOUBLE_Q_NET = {"net_arch": [32, 32], "vae_net_arch": [48, 48]}
+
+
+def make_double_q(buffer, **kwargs) -> BCQ:
+    kwargs.setdefault("policy_kwargs", DOUBLE_Q_NET)
+    return make_model(buffer, variant="clipped_double_q", **kwargs)
+
+
+def test_later_variant_networks(pendulum_buffer):
+    model = BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer, variant="clipped_double_q")
+    assert model.value is None and model.value_target is None
+    assert len(model.critic.q_networks) == 2 and len(model.critic_target.q_networks) == 2
+    assert model.actor_target is not None and model.min_q_weight == 0.75
+    assert model.policy.vae_net_arch == [750, 750] and model.policy.net_arch == [400, 300]
+    assert not any(p.requires_grad for p in model.critic_target.parameters())
+    assert all(th.equal(a, b) for a, b in zip(model.actor.parameters(), model.actor_target.parameters(), strict=True))
+
+
+def test_later_variant_target_by_hand(pendulum_buffer):
+    model = make_double_q(pendulum_buffer, n_value_samples=5, min_q_weight=0.6)
+    data = fixed_batch(model, 6)
+    th.manual_seed(4)
+    value = model.next_state_value(data.next_observations)
+    th.manual_seed(4)
+    states = data.next_observations.repeat_interleave(5, dim=0)
+    candidates = model.actor_target(states, model.vae.decode(states))
+    q1, q2 = model.critic_target(states, candidates)
+    mixed = 0.6 * th.minimum(q1, q2) + 0.4 * th.maximum(q1, q2)
+    expected = mixed.view(6, 5).max(dim=1, keepdim=True).values
+    assert th.allclose(value, expected)
+    th.manual_seed(4)
+    loss, q = model.critic_loss(data)
+    target = data.rewards + (1 - data.dones) * 0.99 * expected
+    q1_now, q2_now = model.critic(data.observations, data.actions)
+    assert loss.item() == pytest.approx((F.mse_loss(q1_now, target) + F.mse_loss(q2_now, target)).item(), rel=1e-5)
+
+
+def test_later_variant_trains_updates_both_targets_and_round_trips(pendulum_buffer, tmp_path):
+    model = make_double_q(pendulum_buffer, tau=0.5)
+    critic_target_before = [p.clone() for p in model.critic_target.parameters()]
+    actor_target_before = [p.clone() for p in model.actor_target.parameters()]
+    model.learn(5)
+    assert not all(th.equal(a, b) for a, b in zip(critic_target_before, model.critic_target.parameters(), strict=True))
+    assert not all(th.equal(a, b) for a, b in zip(actor_target_before, model.actor_target.parameters(), strict=True))
+    assert "train/value_loss" not in model.logger.name_to_value
+    model.save(tmp_path / "later.zip")
+    loaded = BCQ.load(tmp_path / "later.zip")
+    assert loaded.variant == "clipped_double_q" and loaded.value is None
+    a, b = _params(model), _params(loaded)
+    assert set(a) == set(b) and all(th.equal(a[k], b[k]) for k in a)
+    obs = np.stack([model.observation_space.sample() for _ in range(4)])
+    assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+
+
+def test_variant_validated(pendulum_buffer):
+    with pytest.raises(ValueError, match="variant must be one of"):
+        make_model(pendulum_buffer, variant="td3")
+    with pytest.raises(ValueError, match="contradicts"):
+        make_model(pendulum_buffer, variant="value", policy_kwargs={"variant": "clipped_double_q"})

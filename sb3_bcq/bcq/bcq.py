@@ -32,6 +32,12 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
     which only evaluation callbacks use. ``train(gradient_steps, batch_size)`` may also be called from outside on a
     buffer that another agent is filling (the paper's concurrent setting).
 
+    ``variant="clipped_double_q"`` is the later BCQ that most users know from the author's public code and the D4RL
+    tables: two critics with target copies, a target perturbation model, no value network, and the critic target
+    y = r + γ max_i [λ min_j Q'_j(s', a_i) + (1 - λ) max_j Q'_j(s', a_i)] over n perturbed candidates a_i for s'
+    (λ = ``min_q_weight``), with τ updating both targets. Its VAE is 750-750 by default. Everything else (VAE loss,
+    perturbation objective, acting, saving) is shared.
+
     Where Algorithm 1 and Eq. 11 differ: Algorithm 1 samples the n candidates at the next states s' but regresses
     V_ψ(s) toward max_i Q_θ(s, a_i), scoring actions generated for s' at s. Eq. 11 samples, perturbs and scores at
     the same states s. We follow Eq. 11 (``value_states="current"``): only then is the target the value of Eq. 9's
@@ -50,6 +56,9 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
     :param n_value_samples: n, VAE samples per state in the value target of Eq. 11 (10, Appendix D)
     :param kl_weight: λ of Eq. 15, the weight of the KL term (None: 1/J with J the latent dimension, Appendix D)
     :param value_states: where Eq. 11 is applied: ``"current"`` (states s, the equation) or ``"next"`` (states s')
+    :param variant: ``"value"`` (Algorithm 1: critic, value network and its target; the default) or
+        ``"clipped_double_q"`` (the later variant described above)
+    :param min_q_weight: λ of the later variant's target, the weight of the minimum over the two critics (0.75)
     :param learning_starts: rejected; only online algorithms wait before learning
     :param train_freq: rejected; offline, every time step is a gradient step
     :param action_noise: rejected; BCQ never explores
@@ -69,8 +78,10 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
     vae: VAE
     actor: Perturbation
     critic: Any
-    value: ValueNetwork
-    value_target: ValueNetwork
+    critic_target: Any
+    actor_target: Perturbation | None
+    value: ValueNetwork | None
+    value_target: ValueNetwork | None
 
     def __init__(
         self,
@@ -84,6 +95,8 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         n_value_samples: int = 10,
         kl_weight: float | None = None,
         value_states: Literal["current", "next"] = "current",
+        variant: Literal["value", "clipped_double_q"] = "value",
+        min_q_weight: float = 0.75,
         learning_starts: int | None = None,
         train_freq: int | tuple[int, str] | None = None,
         action_noise: ActionNoise | None = None,
@@ -137,6 +150,13 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
             raise ValueError(f"tau and gamma must lie in [0, 1], got tau={tau}, gamma={gamma}")
         if value_states not in ("current", "next"):
             raise ValueError(f"value_states must be 'current' or 'next', got {value_states!r}")
+        if not 0.0 <= min_q_weight <= 1.0:
+            raise ValueError(f"min_q_weight must lie in [0, 1], got {min_q_weight}")
+        self.policy_kwargs = {**self.policy_kwargs}  # the caller's dict stays theirs
+        if self.policy_kwargs.setdefault("variant", variant) != variant:
+            raise ValueError(f"policy_kwargs variant={self.policy_kwargs['variant']!r} contradicts variant={variant!r}")
+        self.variant = variant
+        self.min_q_weight = min_q_weight
         self.n_value_samples = n_value_samples
         self.kl_weight = kl_weight
         self.value_states = value_states
@@ -161,12 +181,18 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         self.vae = self.policy.vae
         self.actor = self.policy.actor
         self.critic = self.policy.critic
+        self.critic_target = self.policy.critic_target
+        self.actor_target = self.policy.actor_target
         self.value = self.policy.value
         self.value_target = self.policy.value_target
 
     @property
+    def _optimizer_names(self) -> list[str]:
+        return ["vae", "critic", "actor"] + (["value"] if self.value is not None else [])
+
+    @property
     def _optimizers(self) -> list[th.optim.Optimizer]:
-        return [self.vae.optimizer, self.critic.optimizer, self.actor.optimizer, self.value.optimizer]
+        return [getattr(self, name).optimizer for name in self._optimizer_names]
 
     def vae_loss(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """
@@ -183,19 +209,37 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         kl = -0.5 * (1 + 2 * log_std - mean.pow(2) - (2 * log_std).exp()).sum(dim=1).mean()  # Eq. 14, 16
         return reconstruction_loss + self.kl_weight * kl, reconstruction_loss, kl  # Eq. 15
 
+    def next_state_value(self, next_obs: th.Tensor) -> th.Tensor:
+        """
+        The bootstrap value of s' in the critic's target: V_ψ'(s') (Section 4.2), or for the later variant
+        max_i [λ min_j Q'_j(s', a_i) + (1 - λ) max_j Q'_j(s', a_i)], a_i = ξ_φ'(s', ã_i), ã_i ~ G_ω(s'), i = 1..n.
+
+        :param next_obs: (N, *obs_shape)
+        :return: (N, 1), without gradient
+        """
+        with th.no_grad():
+            if self.variant == "value":
+                return self.value_target(self.policy.features(next_obs))
+            batch, n = next_obs.shape[0], self.n_value_samples
+            # (N, *obs_shape) -> (N * n, *obs_shape), the n copies of a state adjacent
+            states = next_obs.repeat_interleave(n, dim=0)
+            features = self.policy.features(states)
+            candidates = self.actor_target(features, self.vae.decode(features))
+            q = th.cat(self.critic_target(states, candidates), dim=1)  # (N * n, 2)
+            soft_min = self.min_q_weight * q.min(dim=1).values + (1 - self.min_q_weight) * q.max(dim=1).values
+            return soft_min.view(batch, n).max(dim=1, keepdim=True).values
+
     def critic_loss(self, data: ReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
         """
         The critic update of Algorithm 1: minimise (y - Q_θ(s, a))² with y = r + γ V_ψ'(s'), and y = r at
-        terminal s' (Eq. 12; a time-limit end is not terminal, Appendix D).
+        terminal s' (Eq. 12; a time-limit end is not terminal, Appendix D). The later variant regresses both of
+        its critics toward its own y (:meth:`next_state_value`).
 
-        :return: the loss and Q_θ(s, a)
+        :return: the loss and Q_θ(s, a) of the first critic
         """
-        with th.no_grad():
-            target = data.rewards + (1.0 - data.dones) * self.gamma * self.value_target(
-                self.policy.features(data.next_observations)
-            )
-        q = self.policy.q_value(data.observations, data.actions)
-        return F.mse_loss(q, target), q
+        target = data.rewards + (1.0 - data.dones) * self.gamma * self.next_state_value(data.next_observations)
+        q_values = self.critic(data.observations, data.actions)
+        return sum(F.mse_loss(q, target) for q in q_values), q_values[0]  # type: ignore[return-value]
 
     def perturbation_loss(self, obs: th.Tensor) -> th.Tensor:
         """
@@ -222,13 +266,18 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         return F.mse_loss(self.value(self.policy.features(obs)), target)
 
     def update_target(self) -> None:
-        """Algorithm 1's last line: ψ' ← τ ψ + (1 - τ) ψ'."""
-        polyak_update(self.value.parameters(), self.value_target.parameters(), self.tau)
+        """Algorithm 1's last line: ψ' ← τ ψ + (1 - τ) ψ' (the later variant: θ'_j and φ' likewise)."""
+        if self.variant == "value":
+            polyak_update(self.value.parameters(), self.value_target.parameters(), self.tau)
+        else:
+            polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+            polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         """
         Run ``gradient_steps`` iterations of Algorithm 1 on mini-batches of the dataset, in the algorithm's order:
-        VAE, critic, perturbation model, value network, target value network.
+        VAE, critic, perturbation model, value network, target value network (the later variant: no value
+        network; its targets are the critics' and the perturbation model's).
 
         :param gradient_steps: number of iterations
         :param batch_size: mini-batch size N
@@ -240,7 +289,9 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         losses: dict[str, list[th.Tensor]] = {
             name: [] for name in ("vae_loss", "reconstruction_loss", "kl_loss", "critic_loss", "q_mean")
         }
-        losses.update(actor_loss=[], value_loss=[])
+        losses["actor_loss"] = []
+        if self.variant == "value":
+            losses["value_loss"] = []
         for _ in range(gradient_steps):
             data = dataset.sample(batch_size)
 
@@ -253,22 +304,17 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
             actor_loss = self.perturbation_loss(data.observations)
             self._optimize("actor_loss", self.actor.optimizer, actor_loss)
 
-            value_states = data.observations if self.value_states == "current" else data.next_observations
-            value_loss = self.value_loss(value_states)
-            self._optimize("value_loss", self.value.optimizer, value_loss)
+            step_losses = [vae_loss, reconstruction_loss, kl, critic_loss, q.mean(), actor_loss]
+            if self.variant == "value":
+                value_states = data.observations if self.value_states == "current" else data.next_observations
+                value_loss = self.value_loss(value_states)
+                self._optimize("value_loss", self.value.optimizer, value_loss)
+                step_losses.append(value_loss)
 
             self.update_target()
             self._n_updates += 1
-            for name, value in (
-                ("vae_loss", vae_loss),
-                ("reconstruction_loss", reconstruction_loss),
-                ("kl_loss", kl),
-                ("critic_loss", critic_loss),
-                ("q_mean", q.mean()),
-                ("actor_loss", actor_loss),
-                ("value_loss", value_loss),
-            ):
-                losses[name].append(value.detach())
+            for values, value in zip(losses.values(), step_losses, strict=True):
+                values.append(value.detach())
         self._record_losses(losses)
 
     def learn(
@@ -290,7 +336,8 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "vae", "actor", "critic", "value", "value_target"]
+        networks = ["vae", "actor", "critic", "value", "value_target", "actor_target", "critic_target"]
+        return [*super()._excluded_save_params(), *networks]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", "vae.optimizer", "actor.optimizer", "critic.optimizer", "value.optimizer"], []
+        return ["policy", *(f"{name}.optimizer" for name in self._optimizer_names)], []

@@ -17,6 +17,9 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 DEFAULT_NET_ARCH = [400, 300]
+# The author's public code (the later variant) uses a 750-750 VAE; Appendix D's version uses 400-300 everywhere.
+VARIANT_VAE_NET_ARCH = {"value": DEFAULT_NET_ARCH, "clipped_double_q": [750, 750]}
+VARIANTS = tuple(VARIANT_VAE_NET_ARCH)
 
 
 class VAE(nn.Module):
@@ -144,6 +147,10 @@ class BCQPolicy(BasePolicy):
     BCQ's networks and its policy (Eq. 9): G_ω (``vae``), ξ_φ (``actor``), Q_θ (``critic``), V_ψ (``value``) and
     the target V_ψ' (``value_target``), each with its own Adam optimizer.
 
+    With ``variant="clipped_double_q"`` (the later BCQ of the author's public code) the networks are instead G_ω,
+    ξ_φ with a target copy (``actor_target``), two critics with target copies (``critic``, ``critic_target``) and
+    no value network; the VAE is 750-750 unless ``vae_net_arch`` says otherwise.
+
     ``predict(obs, deterministic)`` evaluates Eq. 9 for a whole batch of observations in one pass: each state is
     repeated ``n_action_samples`` times, candidates are decoded at clipped prior latents, perturbed, scored by
     Q_θ, and the best candidate per state is returned. The candidates are random, so the policy is stochastic by
@@ -155,8 +162,10 @@ class BCQPolicy(BasePolicy):
     :param observation_space: observation space (Box)
     :param action_space: action space (Box)
     :param lr_schedule: learning rate schedule of every optimizer
+    :param variant: ``"value"`` (Algorithm 1, the default) or ``"clipped_double_q"`` (the later variant)
     :param net_arch: hidden layers of every network (Figure 6: 400-300)
-    :param vae_net_arch: hidden layers of the VAE's encoder and decoder (default: ``net_arch``)
+    :param vae_net_arch: hidden layers of the VAE's encoder and decoder (default: 400-300, or 750-750 for the
+        later variant)
     :param activation_fn: hidden activation (ReLU)
     :param latent_dim: J, size of the VAE latent (default: twice the action dimension, Section 5)
     :param latent_clip: clip of the prior latent when decoding without the encoder (0.5, Appendix D)
@@ -168,20 +177,23 @@ class BCQPolicy(BasePolicy):
     :param features_extractor_kwargs: its keyword arguments
     :param normalize_images: SB3's image normalisation flag (Box observations only here)
     :param optimizer_class: optimizer of every network (Adam, Table 1)
-    :param optimizer_kwargs: its keyword arguments
+    :param optimizer_kwargs: its keyword arguments (default for Adam: ``fused=True``, same update, fewer kernels)
     """
 
     vae: VAE
     actor: Perturbation
     critic: ContinuousCritic
-    value: ValueNetwork
-    value_target: ValueNetwork
+    value: ValueNetwork | None
+    value_target: ValueNetwork | None
+    actor_target: Perturbation | None
+    critic_target: ContinuousCritic | None
 
     def __init__(
         self,
         observation_space: spaces.Space,
         action_space: spaces.Box,
         lr_schedule: Schedule,
+        variant: str = "value",
         net_arch: list[int] | None = None,
         vae_net_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
@@ -197,6 +209,10 @@ class BCQPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
+        if variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
+            optimizer_kwargs = {"fused": True}
         super().__init__(
             observation_space,
             action_space,
@@ -208,8 +224,13 @@ class BCQPolicy(BasePolicy):
             normalize_images=normalize_images,
         )
         action_dim = get_action_dim(action_space)
+        self.variant = variant
         self.net_arch = list(net_arch) if net_arch is not None else list(DEFAULT_NET_ARCH)
-        self.vae_net_arch = list(vae_net_arch) if vae_net_arch is not None else list(self.net_arch)
+        if vae_net_arch is None:
+            vae_net_arch = (
+                self.net_arch if net_arch is not None and variant == "value" else VARIANT_VAE_NET_ARCH[variant]
+            )
+        self.vae_net_arch = list(vae_net_arch)
         self.activation_fn = activation_fn
         self.latent_dim = latent_dim if latent_dim is not None else 2 * action_dim
         self.latent_clip = latent_clip
@@ -241,37 +262,55 @@ class BCQPolicy(BasePolicy):
             self.log_std_bounds,
         )
         self.actor = Perturbation(features_dim, action_dim, self.net_arch, self.activation_fn, self.phi)
-        self.critic = ContinuousCritic(
-            self.observation_space,
-            self.action_space,
-            net_arch=self.net_arch,
-            features_extractor=self.features_extractor,
-            features_dim=features_dim,
-            activation_fn=self.activation_fn,
-            normalize_images=self.normalize_images,
-            n_critics=1,
-            share_features_extractor=False,
-        )
-        self.value = ValueNetwork(features_dim, self.net_arch, self.activation_fn)
-        self.value_target = ValueNetwork(features_dim, self.net_arch, self.activation_fn)
-        self.value_target.load_state_dict(self.value.state_dict())
-        self.value_target.requires_grad_(False)
-
-        vae_kwargs = {**self.optimizer_kwargs, "weight_decay": self.vae_weight_decay}
-        self.vae.optimizer = self.optimizer_class(self.vae.parameters(), lr=lr_schedule(1), **vae_kwargs)
-        self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
-        self.critic.optimizer = self.optimizer_class(
-            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
-        )
-        self.value.optimizer = self.optimizer_class(self.value.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        double_q = self.variant == "clipped_double_q"
+        self.critic = self._make_critic(n_critics=2 if double_q else 1)
+        self.vae.optimizer = self._make_optimizer(self.vae, lr_schedule, weight_decay=self.vae_weight_decay)
+        self.actor.optimizer = self._make_optimizer(self.actor, lr_schedule)
+        self.critic.optimizer = self._make_optimizer(self.critic, lr_schedule)
+        self.value = self.value_target = self.actor_target = self.critic_target = None
+        if double_q:
+            self.actor_target = self._frozen_copy(
+                self.actor, Perturbation(features_dim, action_dim, self.net_arch, self.activation_fn, self.phi)
+            )
+            self.critic_target = self._frozen_copy(self.critic, self._make_critic(n_critics=2))
+        else:
+            self.value = ValueNetwork(features_dim, self.net_arch, self.activation_fn)
+            self.value_target = self._frozen_copy(
+                self.value, ValueNetwork(features_dim, self.net_arch, self.activation_fn)
+            )
+            self.value.optimizer = self._make_optimizer(self.value, lr_schedule)
 
         # The latents that make predict(deterministic=True) a function of the state (see the class docstring).
         fixed = th.randn(self.n_action_samples, self.latent_dim).clamp(-self.latent_clip, self.latent_clip)
         self.register_buffer("fixed_latents", fixed)
 
+    def _make_critic(self, n_critics: int) -> ContinuousCritic:
+        return ContinuousCritic(
+            self.observation_space,
+            self.action_space,
+            net_arch=self.net_arch,
+            features_extractor=self.features_extractor,
+            features_dim=self.features_extractor.features_dim,
+            activation_fn=self.activation_fn,
+            normalize_images=self.normalize_images,
+            n_critics=n_critics,
+            share_features_extractor=False,
+        )
+
+    def _make_optimizer(self, module: nn.Module, lr_schedule: Schedule, **overrides: Any) -> th.optim.Optimizer:
+        return self.optimizer_class(module.parameters(), lr=lr_schedule(1), **{**self.optimizer_kwargs, **overrides})
+
+    @staticmethod
+    def _frozen_copy(online: nn.Module, target: nn.Module) -> Any:
+        """A target network: the online network's weights, never trained by gradients."""
+        target.load_state_dict(online.state_dict())
+        target.requires_grad_(False)
+        return target
+
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
+            variant=self.variant,
             net_arch=self.net_arch,
             vae_net_arch=self.vae_net_arch,
             activation_fn=self.activation_fn,
@@ -326,7 +365,8 @@ class BCQPolicy(BasePolicy):
         self.vae.train(mode)
         self.actor.train(mode)
         self.critic.set_training_mode(mode)
-        self.value.train(mode)
+        if self.value is not None:
+            self.value.train(mode)
         self.training = mode
 
 
