@@ -40,8 +40,14 @@ def make_dataset(path: Path, size: int, env_id: str = "Hopper-v5", seed: int = 0
     for _ in range(size):
         scaled = rng.uniform(-1, 1, size=env.action_space.shape).astype(np.float32)
         next_obs, reward, terminated, truncated, _ = env.step(low + (scaled + 1) * 0.5 * (high - low))
-        buffer.add(obs, next_obs, scaled, np.array([reward]), np.array([terminated or truncated]),
-                   [{"TimeLimit.truncated": truncated and not terminated}])
+        buffer.add(
+            obs,
+            next_obs,
+            scaled,
+            np.array([reward]),
+            np.array([terminated or truncated]),
+            [{"TimeLimit.truncated": truncated and not terminated}],
+        )
         obs = env.reset()[0] if terminated or truncated else next_obs
     save_npz(buffer, path)
 
@@ -67,8 +73,13 @@ def worker(args: argparse.Namespace) -> None:
     sync()
     elapsed = time.perf_counter() - start
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    result = {"algo": args.algo, "threads": args.threads, "device": args.device, "steps_per_s": args.steps / elapsed,
-              "peak_rss_mb": peak_mb}
+    result = {
+        "algo": args.algo,
+        "threads": args.threads,
+        "device": args.device,
+        "steps_per_s": args.steps / elapsed,
+        "peak_rss_mb": peak_mb,
+    }
     if model.device.type == "cuda":
         result["peak_cuda_mb"] = th.cuda.max_memory_allocated() / 2**20
     print(json.dumps(result))
@@ -124,9 +135,23 @@ def main() -> None:
     for device in args.devices:
         for algo in args.algos:
             for threads in args.threads if device == "cpu" else [1]:
-                command = [sys.executable, __file__, "--worker", "--algo", algo, "--threads", str(threads),
-                           "--device", device, "--dataset", str(dataset), "--steps", str(args.steps),
-                           "--warmup", str(args.warmup)]
+                command = [
+                    sys.executable,
+                    __file__,
+                    "--worker",
+                    "--algo",
+                    algo,
+                    "--threads",
+                    str(threads),
+                    "--device",
+                    device,
+                    "--dataset",
+                    str(dataset),
+                    "--steps",
+                    str(args.steps),
+                    "--warmup",
+                    str(args.warmup),
+                ]
                 result = json.loads(subprocess.check_output(command, text=True).strip().splitlines()[-1])
                 print(json.dumps(result))
                 rows.append(result)
@@ -141,7 +166,9 @@ def main() -> None:
         "|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(f"| {r['algo']} | {r['device']} | {r['threads']} | {r['steps_per_s']:.1f} | {r['peak_rss_mb']:.0f} |")
+        lines.append(
+            f"| {r['algo']} | {r['device']} | {r['threads']} | {r['steps_per_s']:.1f} | {r['peak_rss_mb']:.0f} |"
+        )
     text = "\n".join(lines) + "\n"
     print(text)
     if args.output:

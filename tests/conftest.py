@@ -14,7 +14,9 @@ SMALL_NET = {"net_arch": [32, 32]}
 def fill_random_buffer(env_id: str, n_steps: int, seed: int = 0, n_envs: int = 1) -> ReplayBuffer:
     """A buffer of uniformly random actions, stored scaled to [-1, 1], time-limit ends marked as timeouts."""
     envs = [gym.make(env_id) for _ in range(n_envs)]
-    buffer = ReplayBuffer(n_steps * n_envs, envs[0].observation_space, envs[0].action_space, device="cpu", n_envs=n_envs)
+    buffer = ReplayBuffer(
+        n_steps * n_envs, envs[0].observation_space, envs[0].action_space, device="cpu", n_envs=n_envs
+    )
     rng = np.random.default_rng(seed)
     obs = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)])
     low, high = envs[0].action_space.low, envs[0].action_space.high

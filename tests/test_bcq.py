@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch as th
 import torch.nn.functional as F
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
@@ -233,8 +233,14 @@ def test_train_from_outside_on_a_growing_buffer(pendulum_buffer):
     def add(rows):
         for i in rows:
             info = {"TimeLimit.truncated": bool(source.timeouts[i, 0])}
-            growing.add(source.observations[i], source.next_observations[i], source.actions[i], source.rewards[i],
-                        source.dones[i], [info])
+            growing.add(
+                source.observations[i],
+                source.next_observations[i],
+                source.actions[i],
+                source.rewards[i],
+                source.dones[i],
+                [info],
+            )
 
     add(range(50))
     model = make_model(growing, batch_size=16)
@@ -279,7 +285,7 @@ def test_predict_picks_the_best_scored_candidate(pendulum_buffer):
 def test_evaluate_policy_on_a_vec_env(pendulum_buffer):
     model = make_model(pendulum_buffer)
     venv = make_vec_env("Pendulum-v1", n_envs=2, seed=1)
-    mean, std = evaluate_policy(model, venv, n_eval_episodes=2)
+    mean, _std = evaluate_policy(model, venv, n_eval_episodes=2)
     assert np.isfinite(mean) and mean < 0
 
 
@@ -345,7 +351,7 @@ def test_later_variant_target_by_hand(pendulum_buffer):
     expected = mixed.view(6, 5).max(dim=1, keepdim=True).values
     assert th.allclose(value, expected)
     th.manual_seed(4)
-    loss, q = model.critic_loss(data)
+    loss, _q = model.critic_loss(data)
     target = data.rewards + (1 - data.dones) * 0.99 * expected
     q1_now, q2_now = model.critic(data.observations, data.actions)
     assert loss.item() == pytest.approx((F.mse_loss(q1_now, target) + F.mse_loss(q2_now, target)).item(), rel=1e-5)
@@ -373,3 +379,12 @@ def test_variant_validated(pendulum_buffer):
         make_model(pendulum_buffer, variant="td3")
     with pytest.raises(ValueError, match="contradicts"):
         make_model(pendulum_buffer, variant="value", policy_kwargs={"variant": "clipped_double_q"})
+
+
+def test_perturbation_update_trains_only_phi(pendulum_buffer):
+    model = make_model(pendulum_buffer)
+    loss = model.perturbation_loss(fixed_batch(model).observations)
+    loss.backward()
+    assert all(p.grad is None for p in model.critic.parameters())
+    assert all(p.grad is not None for p in model.actor.parameters())
+    assert all(p.requires_grad for p in model.critic.parameters())  # restored for the critic's own update

@@ -41,8 +41,14 @@ def test_full_circular_buffer_round_trip(tmp_path):
     buffer = fill_random_buffer("Pendulum-v1", 30)
     small = ReplayBuffer(20, buffer.observation_space, buffer.action_space, device="cpu")
     for i in range(30):
-        small.add(buffer.observations[i], buffer.next_observations[i], buffer.actions[i], buffer.rewards[i],
-                  buffer.dones[i], [{"TimeLimit.truncated": False}])
+        small.add(
+            buffer.observations[i],
+            buffer.next_observations[i],
+            buffer.actions[i],
+            buffer.rewards[i],
+            buffer.dones[i],
+            [{"TimeLimit.truncated": False}],
+        )
     assert small.full and small.pos == 10
     save_npz(small, tmp_path / "b.npz")
     assert same_buffer(small, load_npz(tmp_path / "b.npz"))
@@ -145,7 +151,10 @@ def test_online_arguments_rejected(pendulum_buffer, kwargs):
 
 def test_memory_optimized_buffer_rejected(pendulum_env):
     buffer = ReplayBuffer(
-        10, pendulum_env.observation_space, pendulum_env.action_space, optimize_memory_usage=True,
+        10,
+        pendulum_env.observation_space,
+        pendulum_env.action_space,
+        optimize_memory_usage=True,
         handle_timeout_termination=False,
     )
     with pytest.raises(DatasetError, match="optimize_memory_usage"):

@@ -24,7 +24,13 @@ def test_round_trip_keeps_networks_target_and_optimizers(pendulum_buffer, tmp_pa
     model.save(tmp_path / "bcq.zip")
     with zipfile.ZipFile(tmp_path / "bcq.zip") as archive:
         names = set(archive.namelist())
-    assert {"policy.pth", "vae.optimizer.pth", "actor.optimizer.pth", "critic.optimizer.pth", "value.optimizer.pth"} <= names
+    assert {
+        "policy.pth",
+        "vae.optimizer.pth",
+        "actor.optimizer.pth",
+        "critic.optimizer.pth",
+        "value.optimizer.pth",
+    } <= names
     loaded = BCQ.load(tmp_path / "bcq.zip")
     assert loaded.replay_buffer is None  # no dataset in the zip and nothing allocated in its place
     original, restored = model.policy.state_dict(), loaded.policy.state_dict()

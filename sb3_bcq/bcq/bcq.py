@@ -19,6 +19,7 @@ from stable_baselines3.common.utils import polyak_update
 from sb3_bcq.bcq.policies import VAE, BCQPolicy, MlpPolicy, Perturbation, ValueNetwork
 from sb3_bcq.common.buffers import DatasetSource, dataset_path, load_buffer
 from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
+from sb3_bcq.common.utils import frozen
 
 SelfBCQ = TypeVar("SelfBCQ", bound="BCQ")
 
@@ -249,7 +250,8 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         features = self.policy.features(obs)
         with th.no_grad():
             sampled = self.vae.decode(features)  # a ~ G_ω(s), prior latent clipped (Appendix D)
-        return -self.policy.q_value(obs, self.actor(features, sampled)).mean()
+        with frozen(self.critic):  # the gradient reaches φ through Q_θ, whose own weight gradients are not needed
+            return -self.policy.q_value(obs, self.actor(features, sampled)).mean()
 
     def value_loss(self, obs: th.Tensor) -> th.Tensor:
         """
