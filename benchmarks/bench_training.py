@@ -1,18 +1,25 @@
-"""Gradient steps per second and peak memory of the offline algorithms' training step.
+"""Gradient steps per second, peak memory and the matrix-multiplication floor of the offline training steps.
 
 Each configuration runs in a fresh subprocess, so that its thread count and its peak resident memory are its own.
-The dataset is Hopper-v5 transitions from a uniformly random policy (the training step's cost does not depend on
+The dataset is Hopper-v5 transitions from a uniformly random policy (the cost of a training step does not depend on
 what the actions were); it is generated once and cached under ``--cache``.
 
-    python benchmarks/bench_training.py --algos bcq --threads 1 2 --size 100000 --steps 300 \
+The **floor** of a configuration is the time of its matrix multiplications alone: the shapes of every ``addmm`` and
+``mm`` of one training iteration (forward and backward) are recorded with the torch profiler, then the same products
+are timed back to back on random tensors of those shapes, on the same device and thread count.
+
+    python benchmarks/bench_training.py --algos bcq bcq_later --threads 1 2 --size 100000 --steps 300 \
         --output docs/benchmarks.md
 
-Results are appended to the output markdown file with the commit, machine and torch version.
+``--author-code DIR`` adds ``author``: the author's public BCQ (``continuous_BCQ/BCQ.py`` and ``utils.py`` of
+github.com/sfujim/BCQ, in DIR; not part of this repository) trained on the same data, for comparison with
+``bcq_later``, which implements the same configuration.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import platform
@@ -20,9 +27,10 @@ import resource
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
-ALGOS = ("bcq",)
+CONFIGS = ("bcq", "bcq_later", "author")
 
 
 def make_dataset(path: Path, size: int, env_id: str = "Hopper-v5", seed: int = 0) -> None:
@@ -40,47 +48,125 @@ def make_dataset(path: Path, size: int, env_id: str = "Hopper-v5", seed: int = 0
     for _ in range(size):
         scaled = rng.uniform(-1, 1, size=env.action_space.shape).astype(np.float32)
         next_obs, reward, terminated, truncated, _ = env.step(low + (scaled + 1) * 0.5 * (high - low))
-        buffer.add(
-            obs,
-            next_obs,
-            scaled,
-            np.array([reward]),
-            np.array([terminated or truncated]),
-            [{"TimeLimit.truncated": truncated and not terminated}],
-        )
+        info = {"TimeLimit.truncated": truncated and not terminated}
+        buffer.add(obs, next_obs, scaled, np.array([reward]), np.array([terminated or truncated]), [info])
         obs = env.reset()[0] if terminated or truncated else next_obs
     save_npz(buffer, path)
 
 
-def build(algo: str, dataset: Path, device: str):
+def _import(path: Path, name: str):
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    sys.modules[name] = module
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
+
+
+def author_trainer(dataset: Path, author_code: Path, device: str) -> Callable[[int], None]:
+    """The author's BCQ and replay buffer, filled with the dataset's transitions (not-done excludes timeouts)."""
+    import numpy as np
+    import torch as th
+
+    from sb3_bcq.common.buffers import load_buffer, n_transitions
+
+    buffer = load_buffer(dataset)
+    size = n_transitions(buffer)
+    utils = _import(author_code / "utils.py", "utils")
+    bcq = _import(author_code / "BCQ.py", "author_bcq")
+    obs_dim, action_dim = buffer.obs_shape[0], buffer.action_dim
+    replay = utils.ReplayBuffer(obs_dim, action_dim, th.device(device), max_size=size)
+    rows = buffer.buffer_size if buffer.full else buffer.pos
+    replay.state[:] = buffer.observations[:rows, 0]
+    replay.action[:] = buffer.actions[:rows, 0]
+    replay.next_state[:] = buffer.next_observations[:rows, 0]
+    replay.reward[:, 0] = buffer.rewards[:rows, 0]
+    replay.not_done[:, 0] = 1.0 - buffer.dones[:rows, 0] * (1.0 - buffer.timeouts[:rows, 0])
+    replay.size = size
+    np.random.seed(0)
+    th.manual_seed(0)
+    agent = bcq.BCQ(obs_dim, action_dim, 1.0, th.device(device))
+    return lambda steps: agent.train(replay, iterations=steps, batch_size=100)
+
+
+def trainer(config: str, dataset: Path, device: str, author_code: Path | None) -> Callable[[int], None]:
     from sb3_bcq import BCQ
 
-    if algo == "bcq":
-        return BCQ("MlpPolicy", None, replay_buffer=dataset, device=device, seed=0)
-    raise ValueError(f"unknown algorithm {algo!r}; known: {ALGOS}")
+    if config == "bcq":
+        model = BCQ("MlpPolicy", None, replay_buffer=dataset, device=device, seed=0)
+    elif config == "bcq_later":
+        model = BCQ("MlpPolicy", None, replay_buffer=dataset, device=device, seed=0, variant="clipped_double_q")
+    elif config == "author":
+        if author_code is None:
+            raise ValueError("the 'author' configuration needs --author-code")
+        return author_trainer(dataset, author_code, device)
+    else:
+        raise ValueError(f"unknown configuration {config!r}; known: {CONFIGS}")
+    return lambda steps: model.train(gradient_steps=steps, batch_size=100)
+
+
+def matmul_floor(train: Callable[[int], None], device: str, repeats: int) -> float:
+    """Seconds per iteration of the iteration's matrix products alone (see the module docstring)."""
+    import torch as th
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        train(1)
+    products = []
+    for event in prof.events():
+        shapes = event.input_shapes
+        if event.name == "aten::addmm":
+            products.append(("addmm", shapes[0], shapes[1], shapes[2]))
+        elif event.name == "aten::mm":
+            products.append(("mm", None, shapes[0], shapes[1]))
+    tensors = [
+        (kind, th.randn(bias, device=device) if bias else None, th.randn(a, device=device), th.randn(b, device=device))
+        for kind, bias, a, b in products
+    ]
+
+    def run() -> None:
+        for kind, bias, a, b in tensors:
+            th.addmm(bias, a, b) if kind == "addmm" else th.mm(a, b)
+
+    sync = th.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    for _ in range(5):
+        run()
+    sync()
+    start = time.perf_counter()
+    for _ in range(repeats):
+        run()
+    sync()
+    return (time.perf_counter() - start) / repeats
 
 
 def worker(args: argparse.Namespace) -> None:
     import torch as th
 
     th.set_num_threads(args.threads)
-    model = build(args.algo, Path(args.dataset), args.device)
-    model.train(gradient_steps=args.warmup, batch_size=100)
-    sync = th.cuda.synchronize if model.device.type == "cuda" else (lambda: None)
+    if args.flush_denormal:
+        th.set_flush_denormal(True)
+    train = trainer(args.config, Path(args.dataset), args.device, Path(args.author_code) if args.author_code else None)
+    sync = th.cuda.synchronize if args.device.startswith("cuda") else (lambda: None)
+    train(args.warmup)
     sync()
-    start = time.perf_counter()
-    model.train(gradient_steps=args.steps, batch_size=100)
-    sync()
-    elapsed = time.perf_counter() - start
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    chunk = max(args.steps // args.chunks, 1)
+    rates = []
+    for _ in range(args.chunks):
+        start = time.perf_counter()
+        train(chunk)
+        sync()
+        rates.append(chunk / (time.perf_counter() - start))
+    floor = matmul_floor(train, args.device, repeats=max(args.steps // 4, 10))
     result = {
-        "algo": args.algo,
+        "config": args.config,
         "threads": args.threads,
         "device": args.device,
-        "steps_per_s": args.steps / elapsed,
-        "peak_rss_mb": peak_mb,
+        "flush_denormal": args.flush_denormal,
+        "steps_per_s": len(rates) / sum(1 / r for r in rates),
+        "chunk_rates": [round(r, 1) for r in rates],
+        "floor_steps_per_s": 1 / floor,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
-    if model.device.type == "cuda":
+    if args.device.startswith("cuda"):
         result["peak_cuda_mb"] = th.cuda.max_memory_allocated() / 2**20
     print(json.dumps(result))
 
@@ -107,18 +193,38 @@ def commit() -> str:
         return "unknown"
 
 
+def table(rows: list[dict]) -> list[str]:
+    lines = [
+        "| configuration | device | threads | flush denormal | steps/s | per chunk | floor steps/s | time / floor "
+        "| peak RSS (MB) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        chunks = " ".join(f"{c:.0f}" for c in r["chunk_rates"])
+        ratio = r["floor_steps_per_s"] / r["steps_per_s"]
+        lines.append(
+            f"| {r['config']} | {r['device']} | {r['threads']} | {'yes' if r['flush_denormal'] else 'no'} "
+            f"| {r['steps_per_s']:.1f} | {chunks} | {r['floor_steps_per_s']:.1f} | {ratio:.2f} "
+            f"| {r['peak_rss_mb']:.0f} |"
+        )
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS)
+    parser.add_argument("--algos", nargs="+", default=["bcq", "bcq_later"], choices=CONFIGS)
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--devices", nargs="+", default=["cpu"], help="cpu and/or cuda (threads apply to cpu)")
     parser.add_argument("--size", type=int, default=100_000, help="dataset size in transitions")
     parser.add_argument("--steps", type=int, default=300, help="timed gradient steps")
+    parser.add_argument("--chunks", type=int, default=3, help="timed in this many chunks (shows slow-downs)")
     parser.add_argument("--warmup", type=int, default=30, help="untimed gradient steps first")
+    parser.add_argument("--flush-denormal", action="store_true", help="torch.set_flush_denormal(True)")
+    parser.add_argument("--author-code", default=None, help="folder with the author's BCQ.py and utils.py")
     parser.add_argument("--cache", default="benchmarks/.cache", help="folder for the generated dataset")
     parser.add_argument("--output", default=None, help="markdown file to append the results to")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
-    parser.add_argument("--algo", help=argparse.SUPPRESS)
+    parser.add_argument("--config", help=argparse.SUPPRESS)
     parser.add_argument("--device", default="cpu", help=argparse.SUPPRESS)
     parser.add_argument("--dataset", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -133,42 +239,27 @@ def main() -> None:
         make_dataset(dataset, args.size)
     rows = []
     for device in args.devices:
-        for algo in args.algos:
-            for threads in args.threads if device == "cpu" else [1]:
-                command = [
-                    sys.executable,
-                    __file__,
-                    "--worker",
-                    "--algo",
-                    algo,
-                    "--threads",
-                    str(threads),
-                    "--device",
-                    device,
-                    "--dataset",
-                    str(dataset),
-                    "--steps",
-                    str(args.steps),
-                    "--warmup",
-                    str(args.warmup),
-                ]
+        for threads in args.threads if device == "cpu" else [1]:
+            for config in args.algos:
+                command = [sys.executable, __file__, "--worker", "--config", config, "--threads", str(threads),
+                           "--device", device, "--dataset", str(dataset), "--steps", str(args.steps),
+                           "--chunks", str(args.chunks), "--warmup", str(args.warmup)]
+                if args.flush_denormal:
+                    command.append("--flush-denormal")
+                if args.author_code:
+                    command += ["--author-code", args.author_code]
                 result = json.loads(subprocess.check_output(command, text=True).strip().splitlines()[-1])
-                print(json.dumps(result))
+                print(json.dumps(result), file=sys.stderr)
                 rows.append(result)
     lines = [
         f"### {time.strftime('%Y-%m-%d')} · commit {commit()}",
         "",
         f"Machine: {machine()}. Dataset: Hopper-v5, {args.size} transitions, batch 100; "
-        f"{args.steps} timed steps after {args.warmup} warm-up steps.",
+        f"{args.steps} timed steps in {args.chunks} chunks after {args.warmup} warm-up steps.",
         f"Command: `python benchmarks/bench_training.py {' '.join(sys.argv[1:])}`",
         "",
-        "| algorithm | device | threads | gradient steps/s | peak RSS (MB) |",
-        "|---|---|---|---|---|",
+        *table(rows),
     ]
-    for r in rows:
-        lines.append(
-            f"| {r['algo']} | {r['device']} | {r['threads']} | {r['steps_per_s']:.1f} | {r['peak_rss_mb']:.0f} |"
-        )
     text = "\n".join(lines) + "\n"
     print(text)
     if args.output:

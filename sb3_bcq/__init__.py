@@ -12,6 +12,12 @@ from sb3_bcq.version import __version__
 
 _EXPORTS = {
     "BCQ": "sb3_bcq.bcq",
+    "BC": "sb3_bcq.baselines",
+    "VAEBC": "sb3_bcq.baselines",
+    "DiscretizedDQN": "sb3_bcq.baselines",
+    "OfflineDDPG": "sb3_bcq.baselines",
+    "OfflineTD3": "sb3_bcq.baselines",
+    "OfflineSAC": "sb3_bcq.baselines",
 }
 
 __all__ = ["__version__", *_EXPORTS]

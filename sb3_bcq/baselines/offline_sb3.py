@@ -14,14 +14,15 @@ offline one::
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import maybe_make_env
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.sac.policies import MlpPolicy as SACMlpPolicy
@@ -30,10 +31,11 @@ from stable_baselines3.td3.policies import MlpPolicy as TD3MlpPolicy
 from stable_baselines3.td3.policies import TD3Policy
 
 from sb3_bcq.common.buffers import DatasetSource, TensorDataset
-from sb3_bcq.common.noise import ActionNoise  # noqa: F401  (re-exported type for the signatures below)
 from sb3_bcq.common.offline import OfflineAlgorithm, check_offline_spaces, reject_online_arguments
 
 DEFAULT_NET_ARCH = [400, 300]  # Figure 6
+
+SelfOfflineOffPolicy = TypeVar("SelfOfflineOffPolicy", bound="OfflineOffPolicyAlgorithm")
 
 
 class _DatasetSampler:
@@ -111,9 +113,13 @@ class OfflineOffPolicyAlgorithm(OfflineAlgorithm):
         steps = f"gradient step {last}" if first == last else f"gradient steps {first}-{last}"
         advice = "training stopped. Lower the learning rate or check the dataset's scale."
         # SB3's train() has already moved each loss to the host (.item()): checking them costs nothing.
-        for key, value in self.logger.name_to_value.items():  # type: ignore[attr-defined]
-            if key.startswith("train/") and isinstance(value, float | int | np.number) and not np.isfinite(value):
-                raise FloatingPointError(f"{name}: {key[len('train/') :]} became non-finite ({value}) in {steps}; {advice}")
+        bad_values = [
+            f"{key[len('train/') :]} ({value})"
+            for key, value in self.logger.name_to_value.items()  # type: ignore[attr-defined]
+            if key.startswith("train/") and isinstance(value, float | int | np.number) and not np.isfinite(value)
+        ]
+        if bad_values:
+            raise FloatingPointError(f"{name}: {', '.join(bad_values)} became non-finite in {steps}; {advice}")
         # One host transfer for all parameters; the names are looked up only on failure.
         parameters = list(self.policy.parameters())
         if parameters and not bool(th.stack([th.isfinite(p).all() for p in parameters]).all()):
@@ -131,9 +137,268 @@ class OfflineOffPolicyAlgorithm(OfflineAlgorithm):
         self.logger.record("train/actor_learning_rate", learning_rate)  # type: ignore[attr-defined]
         update_learning_rate(actor_optimizer, learning_rate)
 
-    def learn(self, total_timesteps: int, *args: Any, tb_log_name: str | None = None, **kwargs: Any) -> Any:
+    def learn(
+        self: SelfOfflineOffPolicy,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfOfflineOffPolicy:
         """
-        Train for ``total_timesteps`` gradient steps on the dataset (see
-        :meth:`~sb3_bcq.common.offline.OfflineAlgorithm.learn`); ``tb_log_name`` defaults to the class name.
+        Train for ``total_timesteps`` gradient steps on the dataset, never stepping the env (see
+        :meth:`sb3_bcq.common.offline.OfflineAlgorithm.learn`).
+
+        :param total_timesteps: number of gradient steps
+        :param callback: SB3 callback(s) called after every gradient step
+        :param log_interval: dump the logger every this many gradient steps (0: never)
+        :param tb_log_name: name of the tensorboard run (default: the class name)
+        :param reset_num_timesteps: start counting from zero (False: continue a previous ``learn()``)
+        :param progress_bar: show SB3's progress bar
+        :return: the trained model
         """
-        return super().learn(total_timesteps, *args, tb_log_name=tb_log_name or type(self).__name__, **kwargs)
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name or type(self).__name__,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+
+_COMMON_PARAMS = """
+    :param policy: the policy (``"MlpPolicy"`` or a policy class of the SB3 algorithm)
+    :param env: the env (or its id) the policy acts in; used for its spaces and by evaluation callbacks, never
+        stepped by training. May be None when ``replay_buffer`` is given: the spaces are then the buffer's.
+    :param replay_buffer: the dataset: an SB3 ``ReplayBuffer`` (actions scaled to [-1, 1]), the path of one saved
+        with ``save_replay_buffer``, a pickle-free ``.npz``, or a dataset folder. Never modified.
+    :param learning_rate: Adam learning rate of every network (1e-3, Table 1); a schedule is accepted
+    :param actor_learning_rate: the actor's own learning rate (None: ``learning_rate``); a schedule is accepted
+    :param batch_size: mini-batch size (100, Table 1)
+    :param tau: target networks update rate τ (0.005, Table 1)
+    :param gamma: discount factor γ (0.99, Table 1)"""
+
+_TAIL_PARAMS = """
+    :param learning_starts: rejected; only online algorithms wait before learning
+    :param train_freq: rejected; offline, every time step is a gradient step
+    :param action_noise: rejected; offline training never explores
+    :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
+    :param tensorboard_log: tensorboard log folder (None: no tensorboard)
+    :param policy_kwargs: arguments of the policy (``net_arch``: 400-300, Figure 6)
+    :param verbose: 0 silent, 1 training info, 2 debug
+    :param seed: seed of torch, numpy, the mini-batch sampler and the env's action space
+    :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
+    :param _init_setup_model: build the networks at construction (SB3's load passes False)
+    """
+
+
+class OfflineDDPG(OfflineOffPolicyAlgorithm, DDPG):
+    __doc__ = (
+        """
+    The paper's DDPG baseline (Section 5): SB3's :class:`~stable_baselines3.DDPG` (one critic, no target policy
+    smoothing, no policy delay) trained from a fixed dataset with SB3's own update, Eq. 12's target included (a
+    time-limit end is not terminal). ``learn(total_timesteps)`` runs that many gradient steps and never steps the
+    env; ``train(gradient_steps, batch_size)`` may be called from outside on a buffer another agent is filling
+    (the concurrent setting).
+
+    Defaults are Table 1's and Figure 6's (SB3's DDPG defaults to batch 256). The paper's DDPG configuration
+    (Appendix D, Figure 7: the action enters the critic at its second layer, critic L2 weight 1e-2, actor learning
+    rate 1e-4) is a policy class plus ``actor_learning_rate=1e-4``: pass them as for SB3's DDPG.
+"""
+        + _COMMON_PARAMS
+        + _TAIL_PARAMS
+    )
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": TD3MlpPolicy}
+
+    def __init__(
+        self,
+        policy: str | type[TD3Policy],
+        env: GymEnv | str | None,
+        replay_buffer: DatasetSource | None = None,
+        learning_rate: float | Schedule = 1e-3,
+        actor_learning_rate: float | Schedule | None = None,
+        batch_size: int = 100,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        learning_starts: int | None = None,
+        train_freq: int | tuple[int, str] | None = None,
+        action_noise: ActionNoise | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
+        env = _made_env(env, verbose, type(self).__name__)
+        super().__init__(
+            policy=policy,
+            env=env,  # type: ignore[arg-type]
+            learning_rate=learning_rate,
+            buffer_size=1,
+            learning_starts=0,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=1,
+            gradient_steps=1,
+            policy_kwargs=dict(policy_kwargs or {}),  # DDPG adds n_critics=1 to it: leave the caller's dict alone
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self._stats_window_size = stats_window_size  # SB3's DDPG does not forward it
+        self.actor_learning_rate = actor_learning_rate
+        self._init_offline(env, replay_buffer, _init_setup_model)
+
+
+class OfflineTD3(OfflineOffPolicyAlgorithm, TD3):
+    __doc__ = (
+        """
+    SB3's :class:`~stable_baselines3.TD3` trained from a fixed dataset with SB3's own update (see
+    :class:`OfflineDDPG` for the offline semantics). Defaults are Table 1's, which are also TD3's paper values.
+"""
+        + _COMMON_PARAMS
+        + """
+    :param policy_delay: critic updates per actor and target update (2, TD3)
+    :param target_policy_noise: standard deviation of the target policy smoothing noise (0.2, TD3)
+    :param target_noise_clip: clip of that noise (0.5, TD3)"""
+        + _TAIL_PARAMS
+    )
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": TD3MlpPolicy}
+
+    def __init__(
+        self,
+        policy: str | type[TD3Policy],
+        env: GymEnv | str | None,
+        replay_buffer: DatasetSource | None = None,
+        learning_rate: float | Schedule = 1e-3,
+        actor_learning_rate: float | Schedule | None = None,
+        batch_size: int = 100,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        policy_delay: int = 2,
+        target_policy_noise: float = 0.2,
+        target_noise_clip: float = 0.5,
+        learning_starts: int | None = None,
+        train_freq: int | tuple[int, str] | None = None,
+        action_noise: ActionNoise | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
+        env = _made_env(env, verbose, type(self).__name__)
+        super().__init__(
+            policy=policy,
+            env=env,  # type: ignore[arg-type]
+            learning_rate=learning_rate,
+            buffer_size=1,
+            learning_starts=0,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=1,
+            gradient_steps=1,
+            policy_delay=policy_delay,
+            target_policy_noise=target_policy_noise,
+            target_noise_clip=target_noise_clip,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.actor_learning_rate = actor_learning_rate
+        self._init_offline(env, replay_buffer, _init_setup_model)
+
+
+class OfflineSAC(OfflineOffPolicyAlgorithm, SAC):
+    __doc__ = (
+        """
+    SB3's :class:`~stable_baselines3.SAC` trained from a fixed dataset with SB3's own update (see
+    :class:`OfflineDDPG` for the offline semantics). For a fair comparison with the paper's baselines the
+    defaults are Table 1's and Figure 6's (SB3's SAC defaults to learning rate 3e-4, batch 256, 256-256).
+    As in SB3 with ``gradient_steps=1``, ``target_update_interval`` counts gradient steps inside one ``train()``
+    call, so ``learn()`` updates the target after every gradient step.
+"""
+        + _COMMON_PARAMS
+        + """
+    :param ent_coef: entropy coefficient, or ``"auto"``/``"auto_<init>"`` to learn it (SAC)
+    :param target_update_interval: gradient steps between target updates within one ``train()`` call
+    :param target_entropy: target entropy when learning the coefficient (``"auto"``: minus the action dimension)"""
+        + _TAIL_PARAMS
+    )
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": SACMlpPolicy}
+
+    def __init__(
+        self,
+        policy: str | type[SACPolicy],
+        env: GymEnv | str | None,
+        replay_buffer: DatasetSource | None = None,
+        learning_rate: float | Schedule = 1e-3,
+        actor_learning_rate: float | Schedule | None = None,
+        batch_size: int = 100,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        ent_coef: str | float = "auto",
+        target_update_interval: int = 1,
+        target_entropy: str | float = "auto",
+        learning_starts: int | None = None,
+        train_freq: int | tuple[int, str] | None = None,
+        action_noise: ActionNoise | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
+        env = _made_env(env, verbose, type(self).__name__)
+        super().__init__(
+            policy=policy,
+            env=env,  # type: ignore[arg-type]
+            learning_rate=learning_rate,
+            buffer_size=1,
+            learning_starts=0,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=1,
+            gradient_steps=1,
+            ent_coef=ent_coef,
+            target_update_interval=target_update_interval,
+            target_entropy=target_entropy,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs={"net_arch": list(DEFAULT_NET_ARCH), **(policy_kwargs or {})},
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.actor_learning_rate = actor_learning_rate
+        self._init_offline(env, replay_buffer, _init_setup_model)
+
+    def _setup_model(self) -> None:
+        # SB3 reads "auto" from self.env, which an offline model built from a dataset alone does not have.
+        if self.target_entropy == "auto":
+            self.target_entropy = -float(np.prod(self.action_space.shape))
+        super()._setup_model()

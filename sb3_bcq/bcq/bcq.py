@@ -9,7 +9,6 @@ from typing import Any, ClassVar, Literal, TypeVar
 
 import torch as th
 import torch.nn.functional as F
-from gymnasium import spaces
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
@@ -17,9 +16,10 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayB
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_bcq.bcq.policies import VAE, BCQPolicy, MlpPolicy, Perturbation, ValueNetwork
-from sb3_bcq.common.buffers import DatasetSource, dataset_path, load_buffer
+from sb3_bcq.common.buffers import DatasetSource
 from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
 from sb3_bcq.common.utils import frozen
+from sb3_bcq.common.vae import vae_loss
 
 SelfBCQ = TypeVar("SelfBCQ", bound="BCQ")
 
@@ -110,10 +110,6 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
-        source = replay_buffer
-        if env is None and replay_buffer is not None:
-            # No env: the spaces are the dataset's.
-            replay_buffer = load_buffer(replay_buffer)
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -135,20 +131,8 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
             supported_action_spaces=None,
             support_multi_env=False,
         )
-        if env is None and replay_buffer is not None:
-            self.observation_space, self.action_space, self.n_envs = (
-                replay_buffer.observation_space,
-                replay_buffer.action_space,
-                1,
-            )
-        if env is not None or replay_buffer is not None:
-            self._check_spaces()
-        elif _init_setup_model:
-            raise ValueError("BCQ needs an env or a replay_buffer to know its observation and action spaces")
-        if batch_size < 1 or n_value_samples < 1:
-            raise ValueError(f"batch_size and n_value_samples must be positive, got {batch_size}, {n_value_samples}")
-        if not 0.0 <= tau <= 1.0 or not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"tau and gamma must lie in [0, 1], got tau={tau}, gamma={gamma}")
+        if n_value_samples < 1:
+            raise ValueError(f"n_value_samples must be positive, got {n_value_samples}")
         if value_states not in ("current", "next"):
             raise ValueError(f"value_states must be 'current' or 'next', got {value_states!r}")
         if not 0.0 <= min_q_weight <= 1.0:
@@ -161,16 +145,7 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         self.n_value_samples = n_value_samples
         self.kl_weight = kl_weight
         self.value_states = value_states
-        self.replay_buffer = replay_buffer
-        if _init_setup_model:
-            self._setup_model()
-            self.dataset_path = None if source is None else dataset_path(source)
-
-    def _check_spaces(self) -> None:
-        if not isinstance(self.action_space, spaces.Box):
-            raise ValueError(f"BCQ needs a continuous (Box) action space, got {self.action_space}")
-        if not isinstance(self.observation_space, spaces.Box):
-            raise ValueError(f"BCQ's MlpPolicy needs a Box observation space, got {self.observation_space}")
+        self._init_offline(env, replay_buffer, _init_setup_model)
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -197,18 +172,11 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
 
     def vae_loss(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """
-        The VAE objective, Eq. 13-16 (Eq. 8 with the KL weighted by λ):
-        L = Σ (D(s, z) - a)² + λ D_KL(N(μ, σ) ‖ N(0, 1)),  z = μ + σ·ε,
-        D_KL = -½ Σ_j (1 + log σ_j² - μ_j² - σ_j²).
-        Squared errors and KL are summed over dimensions and averaged over the mini-batch (Adam is insensitive to
-        that constant); the author's code averages over dimensions too and weighs the KL by 0.5 instead of 1/J.
+        The VAE objective of Eq. 13-16 (see :func:`sb3_bcq.common.vae.vae_loss`, which VAE-BC shares).
 
         :return: the loss, its reconstruction term and its KL term
         """
-        reconstruction, mean, log_std = self.vae(obs, actions)
-        reconstruction_loss = (reconstruction - actions).pow(2).sum(dim=1).mean()  # Eq. 13
-        kl = -0.5 * (1 + 2 * log_std - mean.pow(2) - (2 * log_std).exp()).sum(dim=1).mean()  # Eq. 14, 16
-        return reconstruction_loss + self.kl_weight * kl, reconstruction_loss, kl  # Eq. 15
+        return vae_loss(self.vae, self.policy.features(obs), actions, self.kl_weight)
 
     def next_state_value(self, next_obs: th.Tensor) -> th.Tensor:
         """

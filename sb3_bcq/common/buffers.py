@@ -195,7 +195,12 @@ class TensorDataset:
             fields["rewards"].reshape(size, 1),
             dones.reshape(size, 1),
         ]
-        packed = np.concatenate([np.asarray(column, dtype=np.float32) for column in columns], axis=1)
+        # Each column is cast into its place: no float32 copy of a whole column is ever held beside the packed rows.
+        packed = np.empty((size, self.data.shape[1]), dtype=np.float32)
+        start = 0
+        for column in columns:
+            packed[:, start : start + column.shape[1]] = column
+            start += column.shape[1]
         self.data = th.from_numpy(packed).to(self.device)
         self._version = version
 

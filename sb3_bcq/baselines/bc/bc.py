@@ -1,0 +1,154 @@
+"""The paper's behavioral cloning baseline, BC (Section 5, Appendix D): a feed-forward actor regressed onto the
+dataset's actions, trained offline.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, TypeVar
+
+import torch as th
+import torch.nn.functional as F
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.td3.policies import Actor
+
+from sb3_bcq.baselines.bc.policies import BCPolicy, MlpPolicy
+from sb3_bcq.common.buffers import DatasetSource
+from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
+
+SelfBC = TypeVar("SelfBC", bound="BC")
+
+
+class BC(OfflineAlgorithm, OffPolicyAlgorithm):
+    """
+    Behavioral cloning (Appendix D): "a feed-forward network with the default architecture and hyper-parameters,
+    trained with a mean-squared error reconstruction loss" — a deterministic 400-300 actor with a tanh output,
+    fitted to the dataset's actions (scaled to [-1, 1]) by Adam on mini-batches of 100. Rewards, next states and
+    terminals are not used.
+
+    Offline: ``learn(total_timesteps)`` runs that many gradient steps on the dataset and never steps the env;
+    ``train(gradient_steps, batch_size)`` may be called from outside on a buffer that another agent is filling.
+
+    :param policy: the policy (``"MlpPolicy"`` or a :class:`~sb3_bcq.baselines.bc.policies.BCPolicy` subclass)
+    :param env: the env (or its id) the policy acts in; used for its spaces and by evaluation callbacks, never
+        stepped by training. May be None when ``replay_buffer`` is given: the spaces are then the buffer's.
+    :param replay_buffer: the dataset: an SB3 ``ReplayBuffer`` (actions scaled to [-1, 1]), the path of one saved
+        with ``save_replay_buffer``, a pickle-free ``.npz``, or a dataset folder. Never modified.
+    :param learning_rate: Adam learning rate (1e-3, Table 1); a schedule is accepted
+    :param batch_size: mini-batch size (100, Table 1)
+    :param learning_starts: rejected; only online algorithms wait before learning
+    :param train_freq: rejected; offline, every time step is a gradient step
+    :param action_noise: rejected; offline training never explores
+    :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
+    :param tensorboard_log: tensorboard log folder (None: no tensorboard)
+    :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), see
+        :class:`~sb3_bcq.baselines.bc.policies.BCPolicy`
+    :param verbose: 0 silent, 1 training info, 2 debug
+    :param seed: seed of torch, numpy, the mini-batch sampler and the env's action space
+    :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
+    :param _init_setup_model: build the networks at construction (SB3's load passes False)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: BCPolicy
+    actor: Actor
+
+    def __init__(
+        self,
+        policy: str | type[BCPolicy],
+        env: GymEnv | str | None,
+        replay_buffer: DatasetSource | None = None,
+        learning_rate: float | Schedule = 1e-3,
+        batch_size: int = 100,
+        learning_starts: int | None = None,
+        train_freq: int | tuple[int, str] | None = None,
+        action_noise: ActionNoise | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate,
+            buffer_size=1,
+            learning_starts=0,
+            batch_size=batch_size,
+            train_freq=1,
+            gradient_steps=1,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=None,
+            support_multi_env=False,
+        )
+        self._init_offline(env, replay_buffer, _init_setup_model)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self._create_aliases()
+
+    def _create_aliases(self) -> None:
+        self.actor = self.policy.actor
+
+    def bc_loss(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        The BC objective: the mean squared error between π(s) and the dataset's action a, averaged over action
+        dimensions and the mini-batch.
+        """
+        return F.mse_loss(self.actor(obs), actions)
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """
+        Run ``gradient_steps`` regression steps of the actor on mini-batches of the dataset.
+
+        :param gradient_steps: number of steps
+        :param batch_size: mini-batch size
+        """
+        self._ensure_logger()
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.actor.optimizer)
+        dataset = self._training_data(batch_size)
+        losses: dict[str, list[th.Tensor]] = {"actor_loss": []}
+        for _ in range(gradient_steps):
+            data = dataset.sample(batch_size)
+            loss = self.bc_loss(data.observations, data.actions)
+            self._optimize("actor_loss", self.actor.optimizer, loss)
+            self._n_updates += 1
+            losses["actor_loss"].append(loss.detach())
+        self._record_losses(losses)
+
+    def learn(
+        self: SelfBC,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str = "BC",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfBC:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "actor"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "actor.optimizer"], []

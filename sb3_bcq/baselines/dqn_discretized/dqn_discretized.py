@@ -1,0 +1,194 @@
+"""The paper's DQN baseline (Section 5, Appendix D, Eq. 17-18): DQN (Mnih et al., 2015) over an independently
+discretized action space, 10 bins per dimension, trained offline from a fixed dataset.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, TypeVar
+
+import torch as th
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.utils import polyak_update
+
+from sb3_bcq.baselines.dqn_discretized.policies import DiscretizedDQNPolicy, MlpPolicy, QNetwork
+from sb3_bcq.common.buffers import DatasetSource
+from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
+
+SelfDiscretizedDQN = TypeVar("SelfDiscretizedDQN", bound="DiscretizedDQN")
+
+
+class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
+    """
+    DQN over an independently discretized action space (Appendix D): each of the J action dimensions takes one of
+    ``n_bins`` values, a state-action pair (s, a) is the J state-sub-action pairs (s, a_j), and every one of them
+    is regressed toward the same target, the average over dimensions of the greedy target values (Eq. 17-18).
+    The dataset's continuous actions map to their nearest bins; the policy acts by argmax per dimension.
+
+    Where we read the paper: Eq. 17 writes (1/n) Σ_j Q_θ'(s', a'_j) with n undefined; the text says "the average
+    value of the target state-sub-action pairs", so we divide by J, the number of terms, with a'_j the greedy
+    sub-action of dimension j: y = r + γ (1/J) Σ_j max_b Q_θ'(s', b)_j. Eq. 18's squared error is used as written
+    (no Huber loss), summed over the J sub-actions and averaged over the mini-batch. Terminal s' cut the target as
+    in Eq. 12 (a time-limit end is not terminal). The target network follows θ' ← τθ + (1 - τ)θ' every step
+    (Table 1), not DQN's periodic copy.
+
+    Offline: ``learn(total_timesteps)`` runs that many gradient steps on the dataset and never steps the env;
+    ``train(gradient_steps, batch_size)`` may be called from outside on a buffer that another agent is filling.
+
+    :param policy: the policy (``"MlpPolicy"`` or a :class:`DiscretizedDQNPolicy` subclass)
+    :param env: the env (or its id) the policy acts in; used for its spaces and by evaluation callbacks, never
+        stepped by training. May be None when ``replay_buffer`` is given: the spaces are then the buffer's.
+    :param replay_buffer: the dataset: an SB3 ``ReplayBuffer`` (actions scaled to [-1, 1]), the path of one saved
+        with ``save_replay_buffer``, a pickle-free ``.npz``, or a dataset folder. Never modified.
+    :param learning_rate: Adam learning rate (1e-3, Table 1); a schedule is accepted
+    :param batch_size: mini-batch size (100, Table 1)
+    :param tau: target network update rate τ (0.005, Table 1)
+    :param gamma: discount factor γ (0.99, Table 1)
+    :param learning_starts: rejected; only online algorithms wait before learning
+    :param train_freq: rejected; offline, every time step is a gradient step
+    :param action_noise: rejected; offline training never explores
+    :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
+    :param tensorboard_log: tensorboard log folder (None: no tensorboard)
+    :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), ``n_bins`` (10), see
+        :class:`~sb3_bcq.baselines.dqn_discretized.policies.DiscretizedDQNPolicy`
+    :param verbose: 0 silent, 1 training info, 2 debug
+    :param seed: seed of torch, numpy, the mini-batch sampler and the env's action space
+    :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
+    :param _init_setup_model: build the networks at construction (SB3's load passes False)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: DiscretizedDQNPolicy
+    q_net: QNetwork
+    q_net_target: QNetwork
+
+    def __init__(
+        self,
+        policy: str | type[DiscretizedDQNPolicy],
+        env: GymEnv | str | None,
+        replay_buffer: DatasetSource | None = None,
+        learning_rate: float | Schedule = 1e-3,
+        batch_size: int = 100,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        learning_starts: int | None = None,
+        train_freq: int | tuple[int, str] | None = None,
+        action_noise: ActionNoise | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate,
+            buffer_size=1,
+            learning_starts=0,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=1,
+            gradient_steps=1,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=None,
+            support_multi_env=False,
+        )
+        self._init_offline(env, replay_buffer, _init_setup_model)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self._create_aliases()
+
+    def _create_aliases(self) -> None:
+        self.q_net = self.policy.q_net
+        self.q_net_target = self.policy.q_net_target
+
+    def target(self, data: ReplayBufferSamples) -> th.Tensor:
+        """
+        Eq. 17: y = r + γ (1/J) Σ_j max_b Q_θ'(s', b)_j, and y = r at terminal s' (Eq. 12).
+
+        :return: y, shape (batch, 1)
+        """
+        with th.no_grad():
+            next_values = self.q_net_target(self.policy.features(data.next_observations))  # (batch, J, n_bins)
+            greedy = next_values.max(dim=-1).values.mean(dim=1, keepdim=True)  # (batch, J) -> (batch, 1)
+            return data.rewards + (1.0 - data.dones) * self.gamma * greedy
+
+    def dqn_loss(self, data: ReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Eq. 18: Σ_i (y - Q_θ(s, a_i))² over the J sub-actions of each transition, a_i the nearest bin of the
+        dataset's action in dimension i; averaged over the mini-batch.
+
+        :return: the loss and the sub-action values Q_θ(s, a_i), shape (batch, J)
+        """
+        target = self.target(data)
+        values = self.q_net(self.policy.features(data.observations))  # (batch, J, n_bins)
+        index = self.policy.bin_index(data.actions).unsqueeze(-1)  # (batch, J, 1)
+        taken = values.gather(-1, index).squeeze(-1)  # (batch, J)
+        return (target - taken).pow(2).sum(dim=1).mean(), taken
+
+    def update_target(self) -> None:
+        """θ' ← τ θ + (1 - τ) θ' (Table 1's target update rate)."""
+        polyak_update(self.q_net.parameters(), self.q_net_target.parameters(), self.tau)
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """
+        Run ``gradient_steps`` DQN updates on mini-batches of the dataset: Eq. 17-18, then the target network.
+
+        :param gradient_steps: number of updates
+        :param batch_size: mini-batch size
+        """
+        self._ensure_logger()
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        dataset = self._training_data(batch_size)
+        losses: dict[str, list[th.Tensor]] = {"critic_loss": [], "q_mean": []}
+        for _ in range(gradient_steps):
+            data = dataset.sample(batch_size)
+
+            loss, taken = self.dqn_loss(data)
+            self._optimize("critic_loss", self.policy.optimizer, loss)
+
+            self.update_target()
+            self._n_updates += 1
+            losses["critic_loss"].append(loss.detach())
+            # The value estimate of the dataset's actions, (1/J) Σ_j Q_θ(s, a_j), as q_value() computes it.
+            losses["q_mean"].append(taken.detach().mean())
+        self._record_losses(losses)
+
+    def learn(
+        self: SelfDiscretizedDQN,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str = "DiscretizedDQN",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfDiscretizedDQN:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "q_net", "q_net_target"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.optimizer"], []

@@ -1,0 +1,167 @@
+"""The paper's VAE behavioral cloning baseline, VAE-BC (Section 5, Appendix D): BCQ's generative model G_ω
+trained alone, offline, exactly as inside BCQ.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, TypeVar
+
+import torch as th
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+
+from sb3_bcq.baselines.vae_bc.policies import MlpPolicy, VAEBCPolicy
+from sb3_bcq.bcq.policies import VAE
+from sb3_bcq.common.buffers import DatasetSource
+from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
+from sb3_bcq.common.vae import vae_loss
+
+SelfVAEBC = TypeVar("SelfVAEBC", bound="VAEBC")
+
+
+class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
+    """
+    VAE-BC (Appendix D): "implemented and trained exactly as G_ω defined for BCQ" — BCQ's VAE, trained on the
+    dataset's (s, a) pairs by the loss BCQ uses (Eq. 13-16, :func:`sb3_bcq.common.vae.vae_loss`), with the same
+    defaults (400-300, J = 2 × action dimension, λ = 1/J, Adam 1e-3, batch 100). It acts with the decoder at a
+    clipped prior latent (z = 0 when deterministic, see :class:`~sb3_bcq.baselines.vae_bc.policies.VAEBCPolicy`).
+    Rewards, next states and terminals are not used.
+
+    Offline: ``learn(total_timesteps)`` runs that many gradient steps on the dataset and never steps the env;
+    ``train(gradient_steps, batch_size)`` may be called from outside on a buffer that another agent is filling.
+
+    :param policy: the policy (``"MlpPolicy"`` or a :class:`~sb3_bcq.baselines.vae_bc.policies.VAEBCPolicy`
+        subclass)
+    :param env: the env (or its id) the policy acts in; used for its spaces and by evaluation callbacks, never
+        stepped by training. May be None when ``replay_buffer`` is given: the spaces are then the buffer's.
+    :param replay_buffer: the dataset: an SB3 ``ReplayBuffer`` (actions scaled to [-1, 1]), the path of one saved
+        with ``save_replay_buffer``, a pickle-free ``.npz``, or a dataset folder. Never modified.
+    :param learning_rate: Adam learning rate (1e-3, Table 1); a schedule is accepted
+    :param batch_size: mini-batch size (100, Table 1)
+    :param kl_weight: λ of Eq. 15, the weight of the KL term (None: 1/J with J the latent dimension, Appendix D)
+    :param learning_starts: rejected; only online algorithms wait before learning
+    :param train_freq: rejected; offline, every time step is a gradient step
+    :param action_noise: rejected; offline training never explores
+    :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
+    :param tensorboard_log: tensorboard log folder (None: no tensorboard)
+    :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), ``latent_dim`` (J = 2 × action
+        dimension), ``latent_clip`` (0.5), ``vae_weight_decay`` (0), see
+        :class:`~sb3_bcq.baselines.vae_bc.policies.VAEBCPolicy`
+    :param verbose: 0 silent, 1 training info, 2 debug
+    :param seed: seed of torch, numpy, the mini-batch sampler and the env's action space
+    :param device: ``"cpu"``, ``"cuda"`` or ``"auto"``
+    :param _init_setup_model: build the networks at construction (SB3's load passes False)
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: VAEBCPolicy
+    vae: VAE
+
+    def __init__(
+        self,
+        policy: str | type[VAEBCPolicy],
+        env: GymEnv | str | None,
+        replay_buffer: DatasetSource | None = None,
+        learning_rate: float | Schedule = 1e-3,
+        batch_size: int = 100,
+        kl_weight: float | None = None,
+        learning_starts: int | None = None,
+        train_freq: int | tuple[int, str] | None = None,
+        action_noise: ActionNoise | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate,
+            buffer_size=1,
+            learning_starts=0,
+            batch_size=batch_size,
+            train_freq=1,
+            gradient_steps=1,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            supported_action_spaces=None,
+            support_multi_env=False,
+        )
+        if kl_weight is not None and kl_weight < 0:
+            raise ValueError(f"kl_weight must be non-negative, got {kl_weight}")
+        self.kl_weight = kl_weight
+        self._init_offline(env, replay_buffer, _init_setup_model)
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self._create_aliases()
+        if self.kl_weight is None:
+            self.kl_weight = 1.0 / self.policy.latent_dim
+
+    def _create_aliases(self) -> None:
+        self.vae = self.policy.vae
+
+    def vae_loss(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """
+        BCQ's VAE objective, Eq. 13-16 (:func:`sb3_bcq.common.vae.vae_loss`), on the flattened observations.
+
+        :return: the loss, its reconstruction term and its KL term
+        """
+        assert self.kl_weight is not None
+        return vae_loss(self.vae, self.policy.features(obs), actions, self.kl_weight)
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """
+        Run ``gradient_steps`` VAE updates on mini-batches of the dataset (Algorithm 1's VAE step alone).
+
+        :param gradient_steps: number of updates
+        :param batch_size: mini-batch size
+        """
+        self._ensure_logger()
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.vae.optimizer)
+        dataset = self._training_data(batch_size)
+        losses: dict[str, list[th.Tensor]] = {"vae_loss": [], "reconstruction_loss": [], "kl_loss": []}
+        for _ in range(gradient_steps):
+            data = dataset.sample(batch_size)
+            loss, reconstruction_loss, kl = self.vae_loss(data.observations, data.actions)
+            self._optimize("vae_loss", self.vae.optimizer, loss)
+            self._n_updates += 1
+            for name, value in (("vae_loss", loss), ("reconstruction_loss", reconstruction_loss), ("kl_loss", kl)):
+                losses[name].append(value.detach())
+        self._record_losses(losses)
+
+    def learn(
+        self: SelfVAEBC,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1000,
+        tb_log_name: str = "VAEBC",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfVAEBC:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "vae"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "vae.optimizer"], []
