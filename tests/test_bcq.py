@@ -388,3 +388,27 @@ def test_perturbation_update_trains_only_phi(pendulum_buffer):
     assert all(p.grad is None for p in model.critic.parameters())
     assert all(p.grad is not None for p in model.actor.parameters())
     assert all(p.requires_grad for p in model.critic.parameters())  # restored for the critic's own update
+
+
+@pytest.mark.parametrize("variant", ["value", "clipped_double_q"])
+def test_fast_path_matches_plain_path(pendulum_buffer, variant):
+    """Fused Adam and the frozen-critic perturbation update change the speed, not the numbers."""
+    fast = make_model(pendulum_buffer, variant=variant, policy_kwargs=DOUBLE_Q_NET)
+    plain = make_model(pendulum_buffer, variant=variant, policy_kwargs={**DOUBLE_Q_NET, "optimizer_kwargs": {}})
+    assert fast.critic.optimizer.defaults["fused"] and not plain.critic.optimizer.defaults.get("fused")
+    plain.policy.load_state_dict(fast.policy.state_dict())
+
+    def plain_perturbation_loss(obs):  # Eq. 10 without freezing the critic
+        features = plain.policy.features(obs)
+        with th.no_grad():
+            sampled = plain.vae.decode(features)
+        return -plain.policy.q_value(obs, plain.actor(features, sampled)).mean()
+
+    plain.perturbation_loss = plain_perturbation_loss
+    for model in (fast, plain):
+        th.manual_seed(11)  # same seed, same sampler seed: the same mini-batches and latent draws for both
+        model.train(gradient_steps=5, batch_size=32)
+    for (name, a), b in zip(fast.policy.state_dict().items(), plain.policy.state_dict().values(), strict=True):
+        assert th.allclose(a, b, rtol=1e-4, atol=1e-6), name
+    for key in ("train/critic_loss", "train/actor_loss", "train/vae_loss"):
+        assert fast.logger.name_to_value[key] == pytest.approx(plain.logger.name_to_value[key], rel=1e-4)
