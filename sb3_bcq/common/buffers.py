@@ -35,7 +35,8 @@ class DatasetError(ValueError):
     """A dataset that cannot be trained from: wrong type, wrong shapes, empty, or non-finite."""
 
 
-def _resolve_path(path: str | os.PathLike) -> pathlib.Path:
+def resolve_dataset_path(path: str | os.PathLike) -> pathlib.Path:
+    """The file a dataset path names: the file itself, or a dataset folder's ``.npz`` (preferred) or ``.pkl``."""
     path = pathlib.Path(path)
     if path.is_dir():
         for name in (NPZ_NAME, PICKLE_NAME):
@@ -63,7 +64,7 @@ def load_buffer(source: DatasetSource) -> ReplayBuffer:
         return source
     if not isinstance(source, str | os.PathLike):
         raise DatasetError(f"a dataset must be an SB3 ReplayBuffer or the path of one, got {type(source).__name__}")
-    path = _resolve_path(source)
+    path = resolve_dataset_path(source)
     if path.suffix == ".npz":
         return load_npz(path)
     buffer = load_from_pkl(path)
