@@ -192,8 +192,9 @@ class SimStateBuffer:
     def load_state_dict(self, arrays: dict[str, np.ndarray]) -> None:
         """Restore the arrays of :meth:`state_dict`."""
         for name in ("qpos", "qvel", "elapsed_steps"):
-            if arrays[name].shape != getattr(self, name).shape:
-                raise ValueError(f"checkpointed {name} has shape {arrays[name].shape}, expected {getattr(self, name).shape}")
+            expected = getattr(self, name).shape
+            if arrays[name].shape != expected:
+                raise ValueError(f"checkpointed {name} has shape {arrays[name].shape}, expected {expected}")
             getattr(self, name)[...] = arrays[name]
 
 

@@ -1,0 +1,426 @@
+"""``python -m sb3_bcq.datasets``: the paper's datasets from the command line, one subcommand per kind.
+
+::
+
+    python -m sb3_bcq.datasets behavioral   --env Hopper-v5 --steps 1000000 --seed 0 --out experts/hopper.zip
+    python -m sb3_bcq.datasets fixed        --env Hopper-v5 --steps 1000000 --out data/hopper-fixed
+    python -m sb3_bcq.datasets imitation    --expert experts/hopper.zip --size 1000000 --out data/hopper-imitation
+    python -m sb3_bcq.datasets noisy-expert --expert experts/hopper.zip --size 100000 --out data/hopper-noisy
+    python -m sb3_bcq.datasets random       --env Pendulum-v1 --size 5000 --out data/pendulum-random
+    python -m sb3_bcq.datasets concurrent   --env Hopper-v5 --steps 1000000 --learners bcq --out runs/hopper-concurrent
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from sb3_bcq.common.buffers import DatasetError
+from sb3_bcq.datasets import io, kinds
+
+PICKLE_WARNING = (
+    "Loading a .pkl executes code: only convert or load pickles you made or trust; the .npz twin is read without "
+    "unpickling anything."
+)
+
+
+def _count(text: str) -> int:
+    """A positive count, written ``1000000``, ``1_000_000`` or ``1e6``."""
+    try:
+        value = float(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if value != int(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}")
+    return int(value)
+
+
+def _non_negative_count(text: str) -> int:
+    return 0 if text.strip() in ("0", "0.0") else _count(text)
+
+
+def _probability(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}")
+    return value
+
+
+def _std(text: str) -> float:
+    value = float(text)
+    if not value >= 0.0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative standard deviation, got {text!r}")
+    return value
+
+
+def _net_arch(text: str) -> list[int]:
+    try:
+        sizes = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated layer sizes like 400,300, got {text!r}") from None
+    if not sizes or min(sizes) <= 0:
+        raise argparse.ArgumentTypeError(f"expected positive layer sizes like 400,300, got {text!r}")
+    return sizes
+
+
+def _learners(text: str) -> list[str]:
+    names = [part.strip() for part in text.split(",") if part.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("expected a comma-separated list of learners, e.g. bcq")
+    return names
+
+
+def _add_common(parser: argparse.ArgumentParser, seed_help: str) -> None:
+    parser.add_argument("--seed", type=int, default=0, help=f"{seed_help} (default: 0)")
+    parser.add_argument("--overwrite", action="store_true", help="replace the output if it exists (default: refuse)")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument(
+        "--num-threads",
+        type=_count,
+        default=None,
+        help="torch CPU threads (default: torch's choice; 1 is often fastest for these small networks)",
+    )
+
+
+def _add_training(parser: argparse.ArgumentParser, noise_std: float, noise_help: str) -> None:
+    parser.add_argument("--env", required=True, help="gymnasium env id with a bounded Box action space, e.g. Hopper-v5")
+    parser.add_argument("--steps", type=_count, required=True, help="env steps to train the DDPG for (paper: 1e6)")
+    parser.add_argument(
+        "--noise-std",
+        type=_std,
+        default=noise_std,
+        help=f"σ of the Gaussian exploration noise in the scaled action space [-1, 1] ({noise_help}; default: "
+        f"{noise_std})",
+    )
+    parser.add_argument(
+        "--stock",
+        action="store_true",
+        help="SB3's stock DDPG settings instead of the paper's (Appendix D: late-action critic, critic L2 1e-2, "
+        "actor lr 1e-4, batch 100, training after each episode)",
+    )
+    parser.add_argument(
+        "--learning-starts",
+        type=_non_negative_count,
+        default=None,
+        help="uniformly random warm-up steps (default: 10000 for HalfCheetah, 1000 for Hopper, Walker2d and other "
+        "envs; SB3's 100 with --stock)",
+    )
+    parser.add_argument(
+        "--net-arch", type=_net_arch, default=None, help="hidden layer sizes of actor and critic (default: 400,300)"
+    )
+    parser.add_argument(
+        "--checkpoint-freq",
+        type=_non_negative_count,
+        default=kinds.DEFAULT_CHECKPOINT_FREQ,
+        help="checkpoint model and buffer into <out>.partial every this many steps, 0 for never (default: "
+        f"{kinds.DEFAULT_CHECKPOINT_FREQ}); rerunning the same command resumes from the checkpoint",
+    )
+    parser.add_argument("--no-resume", action="store_true", help="discard a checkpoint in <out>.partial and start over")
+    parser.add_argument("--device", default="cpu", help="torch device (default: cpu, the fastest for these MLPs)")
+
+
+def _add_expert(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--expert",
+        required=True,
+        help="an SB3 DDPG .zip (from the behavioral subcommand or elsewhere), or an experts folder written by "
+        "behavioral --n-seeds (its kept expert of rank --rank)",
+    )
+    parser.add_argument("--rank", type=int, default=0, help="which kept expert of an experts folder, 0 the best")
+    parser.add_argument(
+        "--env", default=None, help="env id (default: the env the expert was trained on; required if unrecorded)"
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """:return: the command-line parser"""
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_bcq.datasets",
+        description=(
+            "Make the BCQ paper's datasets with SB3's DDPG (Section 3.2, Appendices B-D). Each dataset is a folder "
+            "with replay_buffer.pkl (SB3's save_replay_buffer), replay_buffer.npz (the same data without pickle, "
+            "plus the simulator state before each transition) and provenance.json. " + PICKLE_WARNING
+        ),
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    behavioral = commands.add_parser(
+        "behavioral",
+        help="train behavioural DDPG(s): an expert .zip, or K seeds keeping the best M (Batch 3)",
+        description="Train the paper's behavioural DDPG (Appendix D) with N(0, 0.1) exploration and save it as an "
+        "SB3 .zip with its provenance (<out>.json). With --n-seeds K > 1, train K seeds into the folder --out "
+        "(seed_<s>.zip each) and rank them by final evaluation return in experts.json, keeping the best --keep "
+        "(paper: 15 and 5).",
+    )
+    _add_training(behavioral, kinds.PAPER_EXPLORATION_STD, "Table 1")
+    behavioral.add_argument("--out", required=True, help="the .zip to write, or a folder with --n-seeds > 1")
+    behavioral.add_argument(
+        "--n-seeds", type=_count, default=1, help="K, seeds to train, from --seed on (paper: 15; default: 1)"
+    )
+    behavioral.add_argument("--keep", type=_count, default=None, help="M, best seeds to keep (paper: 5; default: K)")
+    behavioral.add_argument(
+        "--n-eval-episodes",
+        type=_count,
+        default=kinds.PAPER_EVAL_EPISODES,
+        help=f"episodes of the final evaluation (default: {kinds.PAPER_EVAL_EPISODES})",
+    )
+    _add_common(behavioral, "seed of the DDPG, env and noise; evaluation uses seed + 100")
+
+    fixed = commands.add_parser(
+        "fixed",
+        help="Batch 1: every transition of a DDPG trained with N(0, 0.5) noise",
+        description="Batch 1 (fixed buffer): train a DDPG for --steps steps with N(0, 0.5) exploration noise and "
+        "keep every transition it experienced (its own replay buffer); the trained DDPG is saved in the folder.",
+    )
+    _add_training(fixed, kinds.PAPER_FIXED_STD, "Batch 1")
+    fixed.add_argument("--out", required=True, help="the dataset folder to write")
+    _add_common(fixed, "seed of the DDPG, env and noise")
+
+    imitation = commands.add_parser(
+        "imitation",
+        help="Batch 3: an expert's transitions without noise",
+        description="Batch 3 (imitation): the expert collects --size transitions with its deterministic actions.",
+    )
+    _add_expert(imitation)
+    imitation.add_argument("--size", type=_count, required=True, help="number of transitions (paper: 1e6)")
+    imitation.add_argument("--out", required=True, help="the dataset folder to write")
+    _add_common(imitation, "seed of the env")
+
+    noisy = commands.add_parser(
+        "noisy-expert",
+        help="Batch 4: an expert's transitions, random w.p. 0.3, else N(0, 0.3) noise",
+        description="Batch 4 (robust imitation): the expert collects --size transitions, taking a uniformly random "
+        "action with probability --random-prob and adding N(0, --noise-std) to its other actions (scaled action "
+        "space, clipped to [-1, 1]).",
+    )
+    _add_expert(noisy)
+    noisy.add_argument(
+        "--size", type=_count, default=kinds.PAPER_NOISY_SIZE, help="number of transitions (default: paper's 1e5)"
+    )
+    noisy.add_argument(
+        "--random-prob",
+        type=_probability,
+        default=kinds.PAPER_NOISY_RANDOM_PROB,
+        help=f"probability of a uniformly random action (default: {kinds.PAPER_NOISY_RANDOM_PROB})",
+    )
+    noisy.add_argument(
+        "--noise-std",
+        type=_std,
+        default=kinds.PAPER_NOISY_STD,
+        help=f"σ of the noise on the other actions (default: {kinds.PAPER_NOISY_STD})",
+    )
+    noisy.add_argument("--out", required=True, help="the dataset folder to write")
+    _add_common(noisy, "seed of the env and the noise")
+
+    random = commands.add_parser(
+        "random",
+        help="Appendix B: a uniformly random policy",
+        description="Appendix B: --size transitions of a uniformly random policy (paper: 5000 on Pendulum, Reacher).",
+    )
+    random.add_argument("--env", required=True, help="gymnasium env id with a bounded Box action space")
+    random.add_argument(
+        "--size", type=_count, default=kinds.PAPER_RANDOM_SIZE, help="number of transitions (default: paper's 5000)"
+    )
+    random.add_argument("--out", required=True, help="the dataset folder to write")
+    _add_common(random, "seed of the env and the actions")
+
+    concurrent = commands.add_parser(
+        "concurrent",
+        help="Batch 2: offline learners train on a DDPG's growing buffer",
+        description="Batch 2 (concurrent learning): a DDPG with N(0, 0.1) noise learns online while each learner "
+        "trains on the same growing buffer, one gradient step per env step after each episode; all are evaluated "
+        "every --eval-freq steps. Writes <out>/behavioral, <out>/<learner> (evaluations.npz, model.zip), "
+        "<out>/dataset (the final buffer) and <out>/run.json.",
+    )
+    _add_training(concurrent, kinds.PAPER_EXPLORATION_STD, "Batch 2")
+    concurrent.add_argument(
+        "--learners",
+        type=_learners,
+        default=["bcq"],
+        help="comma-separated offline learners, among: "
+        + ", ".join(sorted(kinds.available_learners()))
+        + " (default: bcq)",
+    )
+    concurrent.add_argument(
+        "--eval-freq",
+        type=_non_negative_count,
+        default=kinds.PAPER_EVAL_FREQ,
+        help=f"evaluate every this many env steps, 0 for never (default: {kinds.PAPER_EVAL_FREQ})",
+    )
+    concurrent.add_argument(
+        "--n-eval-episodes",
+        type=_count,
+        default=kinds.PAPER_EVAL_EPISODES,
+        help=f"episodes per evaluation (default: {kinds.PAPER_EVAL_EPISODES})",
+    )
+    concurrent.add_argument("--out", required=True, help="the run folder to write")
+    _add_common(concurrent, "seed of the DDPG, env, noise and learners; evaluations use seed + 100 + k")
+
+    convert = commands.add_parser(
+        "convert",
+        help="convert between SB3's replay_buffer.pkl and the pickle-free .npz",
+        description="Convert a replay buffer between SB3's pickle and the pickle-free .npz, losslessly; a dataset "
+        "folder gains the twin it lacks. " + PICKLE_WARNING,
+    )
+    convert.add_argument("source", help="a .pkl or .npz file, or a dataset folder holding one of them")
+    convert.add_argument(
+        "destination", nargs="?", default=None, help="the file to write (default: the source with the other suffix)"
+    )
+    convert.add_argument("--overwrite", action="store_true", help="replace the destination if it exists")
+
+    info = commands.add_parser(
+        "info",
+        help="print a dataset folder's provenance",
+        description="Print a dataset's provenance (without the per-episode lists).",
+    )
+    info.add_argument("folder", help="a dataset folder")
+    return parser
+
+
+def _training_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    return {
+        "exploration_std": args.noise_std,
+        "paper": not args.stock,
+        "learning_starts": args.learning_starts,
+        "net_arch": args.net_arch,
+        "checkpoint_freq": args.checkpoint_freq,
+        "resume": not args.no_resume,
+        "progress_bar": not args.no_progress,
+        "device": args.device,
+    }
+
+
+def _summary(provenance: dict[str, Any]) -> str:
+    episodes = provenance.get("episodes", {})
+    mean, std = episodes.get("mean_return"), episodes.get("std_return")
+    returns = "no complete episode" if mean is None else f"return {mean:.1f} ± {std:.1f}"
+    return (
+        f"{provenance.get('kind')} dataset of {provenance.get('size')} transitions on {provenance.get('env_id')}: "
+        f"{episodes.get('count', 0)} complete episodes, {returns}"
+    )
+
+
+def run(args: argparse.Namespace) -> str:
+    """
+    Carry out one parsed command.
+
+    :param args: the parsed arguments
+    :return: a one-line summary to print
+    """
+    command = args.command
+    if getattr(args, "num_threads", None):
+        import torch as th
+
+        th.set_num_threads(args.num_threads)
+    if command == "behavioral":
+        keep = args.n_seeds if args.keep is None else args.keep
+        common = {**_training_kwargs(args), "n_eval_episodes": args.n_eval_episodes}
+        if args.n_seeds == 1 and pathlib.Path(args.out).suffix == ".zip":
+            result = kinds.train_behavioral(
+                args.env, args.steps, args.out, seed=args.seed, overwrite=args.overwrite, **common
+            )
+            mean, std = result.evaluation["mean_return"], result.evaluation["std_return"]
+            return f"saved {result.path}: evaluation return {mean:.1f} ± {std:.1f}"
+        if pathlib.Path(args.out).suffix == ".zip":
+            raise ValueError("with --n-seeds > 1, --out is the experts folder, not a .zip")
+        experts = kinds.train_experts(
+            args.env,
+            args.steps,
+            args.out,
+            n_seeds=args.n_seeds,
+            keep=keep,
+            first_seed=args.seed,
+            overwrite=args.overwrite,
+            **common,
+        )
+        best = experts.ranking[0]
+        return (
+            f"ranked {len(experts.ranking)} seeds in {experts.path}; kept {len(experts.kept)}, best seed "
+            f"{best['seed']} ({best['mean_return']:.1f})"
+        )
+    if command == "fixed":
+        result = kinds.make_fixed(
+            args.env, args.steps, args.out, seed=args.seed, overwrite=args.overwrite, **_training_kwargs(args)
+        )
+        return f"wrote {result.path}: {_summary(result.provenance)}"
+    if command in ("imitation", "noisy-expert"):
+        common = {
+            "env_id": args.env,
+            "seed": args.seed,
+            "rank": args.rank,
+            "overwrite": args.overwrite,
+            "progress_bar": not args.no_progress,
+        }
+        if command == "imitation":
+            result = kinds.make_imitation(args.expert, args.size, args.out, **common)
+        else:
+            result = kinds.make_noisy_expert(
+                args.expert,
+                args.size,
+                args.out,
+                random_action_prob=args.random_prob,
+                noise_std=args.noise_std,
+                **common,
+            )
+        return f"wrote {result.path}: {_summary(result.provenance)}"
+    if command == "random":
+        result = kinds.make_random(
+            args.env, args.size, args.out, seed=args.seed, overwrite=args.overwrite, progress_bar=not args.no_progress
+        )
+        return f"wrote {result.path}: {_summary(result.provenance)}"
+    if command == "concurrent":
+        training = _training_kwargs(args)
+        outcome = kinds.run_concurrent(
+            args.env,
+            args.steps,
+            args.out,
+            learners=args.learners,
+            seed=args.seed,
+            eval_freq=args.eval_freq,
+            n_eval_episodes=args.n_eval_episodes,
+            overwrite=args.overwrite,
+            **training,
+        )
+        finals = ", ".join(
+            f"{name} {sum(history['results'][-1]) / len(history['results'][-1]):.1f}"
+            for name, history in outcome.evaluations.items()
+            if history["results"]
+        )
+        return f"wrote {outcome.path}" + (f": final evaluation returns {finals}" if finals else "")
+    if command == "convert":
+        return f"wrote {io.convert(args.source, args.destination, overwrite=args.overwrite)}"
+    if command == "info":
+        provenance = io.load_provenance(args.folder)
+        shown = dict(provenance)
+        shown["episodes"] = {
+            key: value for key, value in provenance.get("episodes", {}).items() if key not in ("returns", "lengths")
+        }
+        return json.dumps(shown, indent=2)
+    raise AssertionError(command)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """
+    :param argv: the arguments (default: ``sys.argv[1:]``)
+    :return: the exit status
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        print(run(args))
+    except (ValueError, FileExistsError, FileNotFoundError, DatasetError) as error:
+        parser.exit(2, f"{parser.prog} {args.command}: error: {error}\n")
+    except KeyboardInterrupt:
+        out = getattr(args, "out", None)
+        hint = f"; rerun the same command to resume from the checkpoint in {out}.partial" if out else ""
+        print(f"\ninterrupted{hint}", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
