@@ -167,3 +167,34 @@ def test_no_env_takes_spaces_from_the_dataset(pendulum_buffer):
     model.learn(2)
     with pytest.raises(ValueError, match="needs an env or a replay_buffer"):
         BCQ("MlpPolicy", None)
+
+
+def test_growing_buffer_sync_appends_new_rows_only(pendulum_buffer):
+    source = pendulum_buffer
+    growing = ReplayBuffer(300, source.observation_space, source.action_space, device="cpu")
+
+    def add(rows):
+        for i in rows:
+            growing.add(
+                source.observations[i],
+                source.next_observations[i],
+                source.actions[i],
+                source.rewards[i],
+                source.dones[i],
+                [{"TimeLimit.truncated": bool(source.timeouts[i, 0])}],
+            )
+
+    add(range(40))
+    dataset = TensorDataset(growing, th.device("cpu"), th.Generator().manual_seed(0))
+    packed = []
+    original = dataset._pack
+    dataset._pack = lambda start, stop: packed.append((start, stop)) or original(start, stop)
+    add(range(40, 100))
+    dataset.sync()
+    assert th.equal(dataset.data, TensorDataset(growing, th.device("cpu"), th.Generator()).data)
+    add(range(100, 350))  # wraps around: rows 0..49 are overwritten
+    dataset.sync()
+    assert packed == [(40, 100), (0, 300)]
+    assert len(dataset) == 300
+    reference = TensorDataset(growing, th.device("cpu"), th.Generator().manual_seed(0))
+    assert th.equal(dataset.data, reference.data)

@@ -84,18 +84,15 @@ def n_transitions(buffer: ReplayBuffer) -> int:
     return rows * buffer.n_envs
 
 
-def _fields(buffer: ReplayBuffer) -> dict[str, np.ndarray]:
-    """The buffer's filled rows, flattened over env columns: (rows, n_envs, ...) -> (rows * n_envs, ...)."""
-    rows = buffer.buffer_size if buffer.full else buffer.pos
-    out = {
-        "observations": buffer.observations[:rows],
-        "actions": buffer.actions[:rows],
-        "next_observations": buffer.next_observations[:rows],
-        "rewards": buffer.rewards[:rows],
-        "dones": buffer.dones[:rows],
-        "timeouts": buffer.timeouts[:rows],
-    }
-    return {key: value.reshape(rows * buffer.n_envs, *value.shape[2:]) for key, value in out.items()}
+def _fields(buffer: ReplayBuffer, start: int = 0, stop: int | None = None) -> dict[str, np.ndarray]:
+    """
+    Buffer rows ``[start, stop)`` (default: every filled row), flattened over env columns:
+    (rows, n_envs, ...) -> (rows * n_envs, ...).
+    """
+    stop = (buffer.buffer_size if buffer.full else buffer.pos) if stop is None else stop
+    names = ("observations", "actions", "next_observations", "rewards", "dones", "timeouts")
+    out = {name: getattr(buffer, name)[start:stop] for name in names}
+    return {key: value.reshape((stop - start) * buffer.n_envs, *value.shape[2:]) for key, value in out.items()}
 
 
 def check_buffer_spaces(buffer: ReplayBuffer, observation_space: spaces.Space, action_space: spaces.Space) -> None:
@@ -156,8 +153,9 @@ class TensorDataset:
     A buffer's transitions held as one contiguous tensor on the training device, sampled with a torch generator.
 
     Each row packs ``obs | action | next_obs | reward | done``, so one gather per mini-batch replaces SB3's per-step
-    numpy indexing and host-to-device copies; ``done`` already excludes time-limit ends (Appendix D). The tensor is
-    rebuilt from the buffer when the buffer has grown since the last sync (a buffer another agent is filling).
+    numpy indexing and host-to-device copies; ``done`` already excludes time-limit ends (Appendix D). A buffer that
+    another agent is filling is followed: each sync appends the rows added since the last one (all rows are
+    re-read once the buffer wraps around and starts overwriting).
 
     :param buffer: the dataset (never written to)
     :param device: the training device
@@ -172,18 +170,44 @@ class TensorDataset:
         self.obs_dim = int(np.prod(self.obs_shape))
         self.action_dim = int(buffer.action_dim)
         self._version: tuple[int, bool] | None = None
-        self.data = th.empty((0, 2 * self.obs_dim + self.action_dim + 2), device=device)
+        self._synced_rows = 0  # buffer rows (each n_envs transitions) already packed
+        self._storage = th.empty((0, 2 * self.obs_dim + self.action_dim + 2), device=device)
+        self.data = self._storage
         self.sync()
 
     def __len__(self) -> int:
         return self.data.shape[0]
 
     def sync(self) -> None:
-        """Re-read the buffer if transitions were added since the last sync."""
-        version = (self.buffer.pos, self.buffer.full)
-        if version == self._version:
+        """Pack the rows added to the buffer since the last sync."""
+        pos, full = self.buffer.pos, self.buffer.full
+        if (pos, full) == self._version:
             return
-        fields = _fields(self.buffer)
+        rows = self.buffer.buffer_size if full else pos
+        appended = self._version is not None and not full and pos >= self._synced_rows
+        n = self.buffer.n_envs
+        if appended:
+            self._reserve(rows * n)
+            self._storage[self._synced_rows * n : rows * n] = th.from_numpy(self._pack(self._synced_rows, rows)).to(
+                self.device
+            )
+        else:
+            # The packed rows become the storage: on the CPU, no second copy of the dataset is made.
+            self._storage = th.from_numpy(self._pack(0, rows)).to(self.device)
+        self.data = self._storage[: rows * n]
+        self._synced_rows, self._version = rows, (pos, full)
+
+    def _reserve(self, size: int) -> None:
+        # Capacity doubles (up to the buffer's), so a growing buffer costs amortised O(1) copies per transition.
+        if size <= self._storage.shape[0]:
+            return
+        capacity = min(max(size, 2 * self._storage.shape[0]), self.buffer.buffer_size * self.buffer.n_envs)
+        storage = th.empty((capacity, self._storage.shape[1]), device=self.device)
+        storage[: self._storage.shape[0]] = self._storage
+        self._storage = storage
+
+    def _pack(self, start: int, stop: int) -> np.ndarray:
+        fields = _fields(self.buffer, start, stop)
         size = fields["rewards"].shape[0]
         # Time-limit ends bootstrap like any other step; only real terminal states cut the target (Eq. 12).
         dones = (
@@ -196,14 +220,13 @@ class TensorDataset:
             fields["rewards"].reshape(size, 1),
             dones.reshape(size, 1),
         ]
-        # Each column is cast into its place: no float32 copy of a whole column is ever held beside the packed rows.
-        packed = np.empty((size, self.data.shape[1]), dtype=np.float32)
-        start = 0
+        # Each column is cast into its place: no float32 copy of a whole column is held beside the packed rows.
+        packed = np.empty((size, self._storage.shape[1]), dtype=np.float32)
+        offset = 0
         for column in columns:
-            packed[:, start : start + column.shape[1]] = column
-            start += column.shape[1]
-        self.data = th.from_numpy(packed).to(self.device)
-        self._version = version
+            packed[:, offset : offset + column.shape[1]] = column
+            offset += column.shape[1]
+        return packed
 
     def sample(self, batch_size: int) -> ReplayBufferSamples:
         """
