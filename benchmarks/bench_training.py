@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-CONFIGS = ("bcq", "bcq_later", "author")
+CONFIGS = ("bcq", "bcq_later", "author", "offline_ddpg", "bc")
 
 
 def make_dataset(path: Path, size: int, env_id: str = "Hopper-v5", seed: int = 0) -> None:
@@ -89,9 +89,13 @@ def author_trainer(dataset: Path, author_code: Path, device: str) -> Callable[[i
 
 
 def trainer(config: str, dataset: Path, device: str, author_code: Path | None) -> Callable[[int], None]:
-    from sb3_bcq import BCQ
+    from sb3_bcq import BC, BCQ, OfflineDDPG
 
-    if config == "bcq":
+    if config == "offline_ddpg":
+        model = OfflineDDPG("MlpPolicy", None, replay_buffer=dataset, device=device, seed=0)
+    elif config == "bc":
+        model = BC("MlpPolicy", None, replay_buffer=dataset, device=device, seed=0)
+    elif config == "bcq":
         model = BCQ("MlpPolicy", None, replay_buffer=dataset, device=device, seed=0)
     elif config == "bcq_later":
         model = BCQ("MlpPolicy", None, replay_buffer=dataset, device=device, seed=0, variant="clipped_double_q")
@@ -102,6 +106,14 @@ def trainer(config: str, dataset: Path, device: str, author_code: Path | None) -
     else:
         raise ValueError(f"unknown configuration {config!r}; known: {CONFIGS}")
     return lambda steps: model.train(gradient_steps=steps, batch_size=100)
+
+
+def dataset_megabytes(path: Path) -> float:
+    """The dataset's arrays in memory (as stored in the buffer), in MB."""
+    import numpy as np
+
+    with np.load(path, allow_pickle=False) as data:
+        return sum(data[name].nbytes for name in data.files if not name.startswith("extra_")) / 2**20
 
 
 def matmul_floor(train: Callable[[int], None], device: str, repeats: int) -> float:
@@ -241,9 +253,25 @@ def main() -> None:
     for device in args.devices:
         for threads in args.threads if device == "cpu" else [1]:
             for config in args.algos:
-                command = [sys.executable, __file__, "--worker", "--config", config, "--threads", str(threads),
-                           "--device", device, "--dataset", str(dataset), "--steps", str(args.steps),
-                           "--chunks", str(args.chunks), "--warmup", str(args.warmup)]
+                command = [
+                    sys.executable,
+                    __file__,
+                    "--worker",
+                    "--config",
+                    config,
+                    "--threads",
+                    str(threads),
+                    "--device",
+                    device,
+                    "--dataset",
+                    str(dataset),
+                    "--steps",
+                    str(args.steps),
+                    "--chunks",
+                    str(args.chunks),
+                    "--warmup",
+                    str(args.warmup),
+                ]
                 if args.flush_denormal:
                     command.append("--flush-denormal")
                 if args.author_code:
@@ -255,7 +283,8 @@ def main() -> None:
         f"### {time.strftime('%Y-%m-%d')} · commit {commit()}",
         "",
         f"Machine: {machine()}. Dataset: Hopper-v5, {args.size} transitions, batch 100; "
-        f"{args.steps} timed steps in {args.chunks} chunks after {args.warmup} warm-up steps.",
+        f"{args.steps} timed steps in {args.chunks} chunks after {args.warmup} warm-up steps; the dataset's arrays "
+        f"take {dataset_megabytes(dataset):.0f} MB.",
         f"Command: `python benchmarks/bench_training.py {' '.join(sys.argv[1:])}`",
         "",
         *table(rows),
