@@ -1,6 +1,8 @@
-"""Shared fixtures: tiny datasets filled the way SB3 fills its own buffers."""
+"""Shared fixtures and helpers: tiny datasets filled the way SB3 fills its own buffers."""
 
 from __future__ import annotations
+
+from collections.abc import Iterable
 
 import gymnasium as gym
 import numpy as np
@@ -36,6 +38,36 @@ def fill_random_buffer(env_id: str, n_steps: int, seed: int = 0, n_envs: int = 1
             if restart[i]:
                 obs[i] = env.reset()[0]
     return buffer
+
+
+def copy_rows(source: ReplayBuffer, target: ReplayBuffer, rows: Iterable[int]) -> None:
+    """Add rows of a one-env ``source`` to ``target`` with ``add()``, as a collector would, time-limit ends kept."""
+    for i in rows:
+        target.add(
+            source.observations[i],
+            source.next_observations[i],
+            source.actions[i],
+            source.rewards[i],
+            source.dones[i],
+            [{"TimeLimit.truncated": bool(source.timeouts[i, 0])}],
+        )
+
+
+def vae_terms_by_hand(vae: th.nn.Module, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """
+    Eq. 13 and Eq. 14 written out, for checking BCQ's VAE objective: the batch mean of the summed squared
+    reconstruction error at z = μ + σ·ε, and of the KL to N(0, 1) from σ² (not log σ). Draws ε as the VAE does:
+    seed torch identically before this and before the call it checks.
+
+    :return: the reconstruction term and the KL term
+    """
+    mean, log_std = vae.encode(obs, actions)
+    z = mean + log_std.exp() * th.randn_like(mean)
+    decoded = vae.decoder(th.cat([obs, z], dim=1))
+    reconstruction = ((decoded - actions) ** 2).sum(dim=1).mean()
+    sigma2 = log_std.exp() ** 2
+    kl = (-0.5 * (1 + th.log(sigma2) - mean**2 - sigma2).sum(dim=1)).mean()
+    return reconstruction, kl
 
 
 @pytest.fixture(scope="session")

@@ -10,6 +10,7 @@ import pytest
 import torch as th
 import torch.nn.functional as F
 from stable_baselines3 import TD3
+from stable_baselines3.common import utils as sb3_utils
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.logger import configure
@@ -21,7 +22,7 @@ from sb3_bcq.baselines import BC, VAEBC, DiscretizedDQN, OfflineDDPG, OfflineOff
 from sb3_bcq.baselines.dqn_discretized.policies import QNetwork
 from sb3_bcq.common.buffers import DatasetError, save_npz
 from sb3_bcq.common.vae import vae_loss
-from tests.conftest import SMALL_NET, fill_random_buffer
+from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer, vae_terms_by_hand
 
 ALGORITHMS = [OfflineDDPG, OfflineTD3, OfflineSAC, DiscretizedDQN, BC, VAEBC]
 SB3_ALGORITHMS = [OfflineDDPG, OfflineTD3, OfflineSAC]
@@ -154,27 +155,30 @@ def test_callbacks_logger_and_progress_bar(cls, pendulum_buffer, tmp_path):
         assert f"train/{key}" in header, key
 
 
+def test_tensorboard_run_is_named_after_the_algorithm(pendulum_buffer, monkeypatch):
+    names = []
+    configure_logger = sb3_utils.configure_logger
+
+    def recording(verbose=0, tensorboard_log=None, tb_log_name="", reset_num_timesteps=True):
+        names.append(tb_log_name)
+        return configure_logger(verbose, tensorboard_log, tb_log_name, reset_num_timesteps)
+
+    monkeypatch.setattr(sb3_utils, "configure_logger", recording)
+    for cls in ALGORITHMS:
+        model = make(cls, pendulum_buffer, batch_size=16)
+        model.learn(1)
+        model.learn(1, tb_log_name="mine", reset_num_timesteps=False)
+    assert names == [name for cls in ALGORITHMS for name in (cls.__name__, "mine")]
+
+
 @pytest.mark.parametrize("cls", ALGORITHMS)
 def test_train_from_outside_on_a_growing_buffer(cls, pendulum_buffer):
-    source = pendulum_buffer
-    growing = ReplayBuffer(200, source.observation_space, source.action_space, device="cpu")
-
-    def add(rows):
-        for i in rows:
-            info = {"TimeLimit.truncated": bool(source.timeouts[i, 0])}
-            growing.add(
-                source.observations[i],
-                source.next_observations[i],
-                source.actions[i],
-                source.rewards[i],
-                source.dones[i],
-                [info],
-            )
-
-    add(range(20))
+    growing = ReplayBuffer(200, pendulum_buffer.observation_space, pendulum_buffer.action_space, device="cpu")
+    copy_rows(pendulum_buffer, growing, range(20))
     model = make(cls, growing, batch_size=16)
     model.train(gradient_steps=2, batch_size=16)  # no learn(), no logger set
-    add(range(20, 60))  # another agent adds to the buffer: the next train() sees the new rows
+    # another agent adds to the buffer: the next train() sees the new rows
+    copy_rows(pendulum_buffer, growing, range(20, 60))
     model.train(gradient_steps=1, batch_size=40)  # larger than the first 20 rows
     assert len(model._training_data(40)) == 60 and model._n_updates == 3
 
@@ -437,12 +441,7 @@ def test_vae_bc_loss_is_bcqs(pendulum_buffer):
     th.manual_seed(3)
     shared = vae_loss(model.vae, data.observations, data.actions, 0.5)
     th.manual_seed(3)
-    mean, log_std = model.vae.encode(data.observations, data.actions)
-    z = mean + log_std.exp() * th.randn_like(mean)
-    decoded = model.vae.decoder(th.cat([data.observations, z], dim=1))
-    expected_rec = ((decoded - data.actions) ** 2).sum(dim=1).mean()
-    sigma2 = log_std.exp() ** 2
-    expected_kl = (-0.5 * (1 + th.log(sigma2) - mean**2 - sigma2).sum(dim=1)).mean()
+    expected_rec, expected_kl = vae_terms_by_hand(model.vae, data.observations, data.actions)
     assert reconstruction_loss.item() == pytest.approx(expected_rec.item(), rel=1e-5)
     assert kl.item() == pytest.approx(expected_kl.item(), rel=1e-5)
     assert loss.item() == pytest.approx((expected_rec + expected_kl / 2).item(), rel=1e-5)  # λ = 1/J, J = 2

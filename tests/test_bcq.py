@@ -15,7 +15,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from sb3_bcq import BCQ
-from tests.conftest import SMALL_NET
+from tests.conftest import SMALL_NET, copy_rows, vae_terms_by_hand
 
 
 def make_model(buffer, env="Pendulum-v1", **kwargs) -> BCQ:
@@ -57,12 +57,7 @@ def test_vae_loss_matches_hand_computation(pendulum_buffer):
     th.manual_seed(3)
     loss, reconstruction_loss, kl = model.vae_loss(data.observations, data.actions)
     th.manual_seed(3)
-    mean, log_std = model.vae.encode(data.observations, data.actions)
-    z = mean + log_std.exp() * th.randn_like(mean)
-    decoded = model.vae.decoder(th.cat([data.observations, z], dim=1))
-    expected_rec = ((decoded - data.actions) ** 2).sum(dim=1).mean()
-    sigma2 = log_std.exp() ** 2
-    expected_kl = (-0.5 * (1 + th.log(sigma2) - mean**2 - sigma2).sum(dim=1)).mean()
+    expected_rec, expected_kl = vae_terms_by_hand(model.vae, data.observations, data.actions)
     assert reconstruction_loss.item() == pytest.approx(expected_rec.item(), rel=1e-5)
     assert kl.item() == pytest.approx(expected_kl.item(), rel=1e-5)
     assert loss.item() == pytest.approx((expected_rec + expected_kl / model.policy.latent_dim).item(), rel=1e-5)
@@ -227,26 +222,13 @@ def test_progress_bar_and_logger_keys(pendulum_buffer, tmp_path):
 
 
 def test_train_from_outside_on_a_growing_buffer(pendulum_buffer):
-    source = pendulum_buffer
-    growing = ReplayBuffer(200, source.observation_space, source.action_space, device="cpu")
-
-    def add(rows):
-        for i in rows:
-            info = {"TimeLimit.truncated": bool(source.timeouts[i, 0])}
-            growing.add(
-                source.observations[i],
-                source.next_observations[i],
-                source.actions[i],
-                source.rewards[i],
-                source.dones[i],
-                [info],
-            )
-
-    add(range(50))
+    growing = ReplayBuffer(200, pendulum_buffer.observation_space, pendulum_buffer.action_space, device="cpu")
+    copy_rows(pendulum_buffer, growing, range(50))
     model = make_model(growing, batch_size=16)
     model.train(gradient_steps=3, batch_size=16)  # no learn(), no logger set
     assert model._n_updates == 3 and len(model._training_data(16)) == 50
-    add(range(50, 120))  # the behavioural agent adds to the buffer: the next train() sees the new rows
+    # the behavioural agent adds to the buffer: the next train() sees the new rows
+    copy_rows(pendulum_buffer, growing, range(50, 120))
     model.train(gradient_steps=2, batch_size=16)
     assert len(model._training_data(16)) == 120
     assert model.logger.name_to_value["train/n_updates"] == 5

@@ -12,7 +12,7 @@ from stable_baselines3.common.save_util import save_to_pkl
 
 from sb3_bcq import BCQ
 from sb3_bcq.common.buffers import DatasetError, TensorDataset, load_buffer, load_npz, save_npz
-from tests.conftest import SMALL_NET, fill_random_buffer
+from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer
 
 FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
 
@@ -40,15 +40,7 @@ def test_npz_round_trip_is_lossless(env_id, tmp_path):
 def test_full_circular_buffer_round_trip(tmp_path):
     buffer = fill_random_buffer("Pendulum-v1", 30)
     small = ReplayBuffer(20, buffer.observation_space, buffer.action_space, device="cpu")
-    for i in range(30):
-        small.add(
-            buffer.observations[i],
-            buffer.next_observations[i],
-            buffer.actions[i],
-            buffer.rewards[i],
-            buffer.dones[i],
-            [{"TimeLimit.truncated": False}],
-        )
+    copy_rows(buffer, small, range(30))
     assert small.full and small.pos == 10
     save_npz(small, tmp_path / "b.npz")
     assert same_buffer(small, load_npz(tmp_path / "b.npz"))
@@ -170,29 +162,16 @@ def test_no_env_takes_spaces_from_the_dataset(pendulum_buffer):
 
 
 def test_growing_buffer_sync_appends_new_rows_only(pendulum_buffer):
-    source = pendulum_buffer
-    growing = ReplayBuffer(300, source.observation_space, source.action_space, device="cpu")
-
-    def add(rows):
-        for i in rows:
-            growing.add(
-                source.observations[i],
-                source.next_observations[i],
-                source.actions[i],
-                source.rewards[i],
-                source.dones[i],
-                [{"TimeLimit.truncated": bool(source.timeouts[i, 0])}],
-            )
-
-    add(range(40))
+    growing = ReplayBuffer(300, pendulum_buffer.observation_space, pendulum_buffer.action_space, device="cpu")
+    copy_rows(pendulum_buffer, growing, range(40))
     dataset = TensorDataset(growing, th.device("cpu"), th.Generator().manual_seed(0))
     packed = []
     original = dataset._pack
     dataset._pack = lambda start, stop: packed.append((start, stop)) or original(start, stop)
-    add(range(40, 100))
+    copy_rows(pendulum_buffer, growing, range(40, 100))
     dataset.sync()
     assert th.equal(dataset.data, TensorDataset(growing, th.device("cpu"), th.Generator()).data)
-    add(range(100, 350))  # wraps around: rows 0..49 are overwritten
+    copy_rows(pendulum_buffer, growing, range(100, 350))  # wraps around: rows 0..49 are overwritten
     dataset.sync()
     assert packed == [(40, 100), (0, 300)]
     assert len(dataset) == 300

@@ -69,3 +69,13 @@ def test_load_with_env_and_set_dataset_later(pendulum_buffer, tmp_path):
     loaded.set_dataset(pendulum_buffer)
     loaded.learn(2)
     assert loaded.num_timesteps == 2
+
+
+def test_policy_saved_alone_reloads(pendulum_buffer, tmp_path):
+    from sb3_bcq.bcq import BCQPolicy
+
+    model = trained(pendulum_buffer, steps=3)
+    model.policy.save(tmp_path / "policy.pth")
+    policy = BCQPolicy.load(tmp_path / "policy.pth")
+    obs = np.stack([model.observation_space.sample() for _ in range(4)])
+    assert np.array_equal(model.predict(obs, deterministic=True)[0], policy.predict(obs, deterministic=True)[0])

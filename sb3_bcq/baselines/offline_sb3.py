@@ -14,7 +14,7 @@ offline one::
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
@@ -22,7 +22,7 @@ from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import FloatSchedule, update_learning_rate
 from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.sac.policies import MlpPolicy as SACMlpPolicy
@@ -34,8 +34,6 @@ from sb3_bcq.common.buffers import DatasetSource, TensorDataset
 from sb3_bcq.common.offline import OfflineAlgorithm, check_offline_spaces, reject_online_arguments
 
 DEFAULT_NET_ARCH = [400, 300]  # Figure 6
-
-SelfOfflineOffPolicy = TypeVar("SelfOfflineOffPolicy", bound="OfflineOffPolicyAlgorithm")
 
 
 class _DatasetSampler:
@@ -136,36 +134,6 @@ class OfflineOffPolicyAlgorithm(OfflineAlgorithm):
         learning_rate = FloatSchedule(self.actor_learning_rate)(self._current_progress_remaining)  # type: ignore[attr-defined]
         self.logger.record("train/actor_learning_rate", learning_rate)  # type: ignore[attr-defined]
         update_learning_rate(actor_optimizer, learning_rate)
-
-    def learn(
-        self: SelfOfflineOffPolicy,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1000,
-        tb_log_name: str | None = None,
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfOfflineOffPolicy:
-        """
-        Train for ``total_timesteps`` gradient steps on the dataset, never stepping the env (see
-        :meth:`sb3_bcq.common.offline.OfflineAlgorithm.learn`).
-
-        :param total_timesteps: number of gradient steps
-        :param callback: SB3 callback(s) called after every gradient step
-        :param log_interval: dump the logger every this many gradient steps (0: never)
-        :param tb_log_name: name of the tensorboard run (default: the class name)
-        :param reset_num_timesteps: start counting from zero (False: continue a previous ``learn()``)
-        :param progress_bar: show SB3's progress bar
-        :return: the trained model
-        """
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name or type(self).__name__,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
 
 
 _COMMON_PARAMS = """

@@ -5,14 +5,14 @@ learning fails"). Original implementation: https://github.com/sfujim/BCQ (its la
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Literal, TypeVar
+from typing import Any, ClassVar, Literal
 
 import torch as th
 import torch.nn.functional as F
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_bcq.bcq.policies import VAE, BCQPolicy, MlpPolicy, Perturbation, ValueNetwork
@@ -20,8 +20,6 @@ from sb3_bcq.common.buffers import DatasetSource
 from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
 from sb3_bcq.common.utils import frozen
 from sb3_bcq.common.vae import vae_loss
-
-SelfBCQ = TypeVar("SelfBCQ", bound="BCQ")
 
 
 class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
@@ -286,24 +284,6 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
             for values, value in zip(losses.values(), step_losses, strict=True):
                 values.append(value.detach())
         self._record_losses(losses)
-
-    def learn(
-        self: SelfBCQ,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1000,
-        tb_log_name: str = "BCQ",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfBCQ:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
 
     def _excluded_save_params(self) -> list[str]:
         networks = ["vae", "actor", "critic", "value", "value_target", "actor_target", "critic_target"]

@@ -10,11 +10,13 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy, ContinuousCritic
+from stable_baselines3.common.policies import ContinuousCritic
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
+
+from sb3_bcq.common.policies import OfflinePolicy
 
 DEFAULT_NET_ARCH = [400, 300]
 # The author's public code (the later variant) uses a 750-750 VAE; Appendix D's version uses 400-300 everywhere.
@@ -142,7 +144,7 @@ class ValueNetwork(nn.Module):
         return self.net(obs)
 
 
-class BCQPolicy(BasePolicy):
+class BCQPolicy(OfflinePolicy):
     """
     BCQ's networks and its policy (Eq. 9): G_ω (``vae``), ξ_φ (``actor``), Q_θ (``critic``), V_ψ (``value``) and
     the target V_ψ' (``value_target``), each with its own Adam optimizer.
@@ -211,17 +213,14 @@ class BCQPolicy(BasePolicy):
     ) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
-        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
-            optimizer_kwargs = {"fused": True}
         super().__init__(
             observation_space,
             action_space,
             features_extractor_class,
             features_extractor_kwargs,
+            normalize_images=normalize_images,
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
-            squash_output=True,
-            normalize_images=normalize_images,
         )
         action_dim = get_action_dim(action_space)
         self.variant = variant
@@ -320,16 +319,8 @@ class BCQPolicy(BasePolicy):
             phi=self.phi,
             n_action_samples=self.n_action_samples,
             vae_weight_decay=self.vae_weight_decay,
-            features_extractor_class=self.features_extractor_class,
-            features_extractor_kwargs=self.features_extractor_kwargs,
-            optimizer_class=self.optimizer_class,
-            optimizer_kwargs=self.optimizer_kwargs,
         )
         return data
-
-    def features(self, obs: th.Tensor) -> th.Tensor:
-        """Flatten (preprocessed) observations for the networks: (batch, *obs_shape) -> (batch, features_dim)."""
-        return self.extract_features(obs, self.features_extractor)
 
     def q_value(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """Q_θ(s, a), shape (batch, 1)."""
@@ -353,9 +344,6 @@ class BCQPolicy(BasePolicy):
         scores = self.q_value(states, candidates).view(batch, n)
         best = scores.argmax(dim=1)
         return candidates.view(batch, n, -1)[th.arange(batch, device=obs.device), best]
-
-    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        return self._predict(obs, deterministic=deterministic)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         assert isinstance(observation, th.Tensor)

@@ -264,7 +264,7 @@ class OfflineAlgorithm:
         total_timesteps: int,
         callback: MaybeCallback = None,
         log_interval: int = 1000,
-        tb_log_name: str = "run",
+        tb_log_name: str | None = None,
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfOffline:
@@ -275,7 +275,7 @@ class OfflineAlgorithm:
         :param total_timesteps: number of gradient steps
         :param callback: SB3 callback(s) called after every gradient step
         :param log_interval: dump the logger every this many gradient steps (0: never)
-        :param tb_log_name: name of the tensorboard run
+        :param tb_log_name: name of the tensorboard run (None: the class name, ``"BCQ"``, ``"BC"``, ...)
         :param reset_num_timesteps: start counting from zero (False: continue a previous ``learn()``)
         :param progress_bar: show SB3's progress bar (tqdm and rich)
         :return: the trained model
@@ -288,6 +288,8 @@ class OfflineAlgorithm:
                 "call set_dataset()"
             )
         check_buffer_data(self.replay_buffer, self.batch_size)
+        if tb_log_name is None:
+            tb_log_name = type(self).__name__
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )

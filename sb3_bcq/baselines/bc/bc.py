@@ -4,21 +4,19 @@ dataset's actions, trained offline.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import torch as th
 import torch.nn.functional as F
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.td3.policies import Actor
 
 from sb3_bcq.baselines.bc.policies import BCPolicy, MlpPolicy
 from sb3_bcq.common.buffers import DatasetSource
 from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
-
-SelfBC = TypeVar("SelfBC", bound="BC")
 
 
 class BC(OfflineAlgorithm, OffPolicyAlgorithm):
@@ -128,24 +126,6 @@ class BC(OfflineAlgorithm, OffPolicyAlgorithm):
             self._n_updates += 1
             losses["actor_loss"].append(loss.detach())
         self._record_losses(losses)
-
-    def learn(
-        self: SelfBC,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1000,
-        tb_log_name: str = "BC",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfBC:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "actor"]

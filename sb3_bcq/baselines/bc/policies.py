@@ -6,16 +6,17 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.td3.policies import Actor
 from torch import nn
 
+from sb3_bcq.common.policies import OfflinePolicy
+
 DEFAULT_NET_ARCH = [400, 300]  # Figure 6
 
 
-class BCPolicy(BasePolicy):
+class BCPolicy(OfflinePolicy):
     """
     The BC policy: one deterministic actor π(s) in SB3's scaled action range [-1, 1] (SB3's TD3 actor: an MLP
     followed by tanh, Figure 6), with its Adam optimizer. ``predict`` unscales to env units; the policy has no
@@ -48,30 +49,27 @@ class BCPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
-        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
-            optimizer_kwargs = {"fused": True}  # as BCQ: the same update in fewer kernels
         super().__init__(
             observation_space,
             action_space,
             features_extractor_class,
             features_extractor_kwargs,
+            normalize_images=normalize_images,
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
-            squash_output=True,
-            normalize_images=normalize_images,
         )
         self.net_arch = list(net_arch) if net_arch is not None else list(DEFAULT_NET_ARCH)
         self.activation_fn = activation_fn
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
-        features_extractor = self.make_features_extractor()
+        self.features_extractor = self.make_features_extractor()  # the actor's, also behind features()
         self.actor = Actor(
             self.observation_space,
             self.action_space,  # type: ignore[arg-type]
             net_arch=self.net_arch,
-            features_extractor=features_extractor,
-            features_dim=features_extractor.features_dim,
+            features_extractor=self.features_extractor,
+            features_dim=self.features_extractor.features_dim,
             activation_fn=self.activation_fn,
             normalize_images=self.normalize_images,
         )
@@ -82,15 +80,8 @@ class BCPolicy(BasePolicy):
         data.update(
             net_arch=self.net_arch,
             activation_fn=self.activation_fn,
-            features_extractor_class=self.features_extractor_class,
-            features_extractor_kwargs=self.features_extractor_kwargs,
-            optimizer_class=self.optimizer_class,
-            optimizer_kwargs=self.optimizer_kwargs,
         )
         return data
-
-    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        return self._predict(obs, deterministic=deterministic)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self.actor(observation)

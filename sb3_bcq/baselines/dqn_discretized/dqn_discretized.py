@@ -4,20 +4,18 @@ discretized action space, 10 bins per dimension, trained offline from a fixed da
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import torch as th
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, ReplayBufferSamples, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import polyak_update
 
 from sb3_bcq.baselines.dqn_discretized.policies import DiscretizedDQNPolicy, MlpPolicy, QNetwork
 from sb3_bcq.common.buffers import DatasetSource
 from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
-
-SelfDiscretizedDQN = TypeVar("SelfDiscretizedDQN", bound="DiscretizedDQN")
 
 
 class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
@@ -168,24 +166,6 @@ class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
             # The value estimate of the dataset's actions, (1/J) Σ_j Q_θ(s, a_j), as q_value() computes it.
             losses["q_mean"].append(taken.detach().mean())
         self._record_losses(losses)
-
-    def learn(
-        self: SelfDiscretizedDQN,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1000,
-        tb_log_name: str = "DiscretizedDQN",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfDiscretizedDQN:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "q_net", "q_net_target"]

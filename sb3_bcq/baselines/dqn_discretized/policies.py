@@ -10,11 +10,12 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
+
+from sb3_bcq.common.policies import OfflinePolicy
 
 DEFAULT_NET_ARCH = [400, 300]  # Figure 8
 
@@ -48,7 +49,7 @@ class QNetwork(nn.Module):
         return self.net(features).view(-1, self.action_dim, self.n_bins)
 
 
-class DiscretizedDQNPolicy(BasePolicy):
+class DiscretizedDQNPolicy(OfflinePolicy):
     """
     The discretized DQN's networks and its greedy policy: Q_θ (``q_net``) with its Adam optimizer and the target
     Q_θ' (``q_net_target``).
@@ -92,17 +93,14 @@ class DiscretizedDQNPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
-        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
-            optimizer_kwargs = {"fused": True}  # as BCQ: the same update in fewer kernels
         super().__init__(
             observation_space,
             action_space,
             features_extractor_class,
             features_extractor_kwargs,
+            normalize_images=normalize_images,
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
-            squash_output=True,
-            normalize_images=normalize_images,
         )
         if n_bins < 2:
             raise ValueError(f"n_bins must be at least 2 (the two bounds of the action range), got {n_bins}")
@@ -129,16 +127,8 @@ class DiscretizedDQNPolicy(BasePolicy):
             net_arch=self.net_arch,
             activation_fn=self.activation_fn,
             n_bins=self.n_bins,
-            features_extractor_class=self.features_extractor_class,
-            features_extractor_kwargs=self.features_extractor_kwargs,
-            optimizer_class=self.optimizer_class,
-            optimizer_kwargs=self.optimizer_kwargs,
         )
         return data
-
-    def features(self, obs: th.Tensor) -> th.Tensor:
-        """Flatten (preprocessed) observations for the networks: (batch, *obs_shape) -> (batch, features_dim)."""
-        return self.extract_features(obs, self.features_extractor)
 
     def bin_index(self, actions: th.Tensor) -> th.Tensor:
         """
@@ -162,9 +152,6 @@ class DiscretizedDQNPolicy(BasePolicy):
         """
         sub_values = self.q_net(self.features(obs)).gather(-1, self.bin_index(actions).unsqueeze(-1))
         return sub_values.squeeze(-1).mean(dim=1, keepdim=True)
-
-    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        return self._predict(obs, deterministic=deterministic)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         assert isinstance(observation, th.Tensor)

@@ -6,18 +6,18 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_bcq.bcq.policies import VAE
+from sb3_bcq.common.policies import OfflinePolicy
 
 DEFAULT_NET_ARCH = [400, 300]  # Figure 6
 
 
-class VAEBCPolicy(BasePolicy):
+class VAEBCPolicy(OfflinePolicy):
     """
     BCQ's VAE G_ω = {E_ω1, D_ω2} (:class:`~sb3_bcq.bcq.policies.VAE`, same defaults as in BCQ) with its Adam
     optimizer, acting through the decoder D_ω2(s, z).
@@ -62,17 +62,14 @@ class VAEBCPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ) -> None:
-        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
-            optimizer_kwargs = {"fused": True}  # as BCQ: the same update in fewer kernels
         super().__init__(
             observation_space,
             action_space,
             features_extractor_class,
             features_extractor_kwargs,
+            normalize_images=normalize_images,
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
-            squash_output=True,
-            normalize_images=normalize_images,
         )
         self.net_arch = list(net_arch) if net_arch is not None else list(DEFAULT_NET_ARCH)
         self.activation_fn = activation_fn
@@ -110,19 +107,8 @@ class VAEBCPolicy(BasePolicy):
             latent_clip=self.latent_clip,
             log_std_bounds=self.log_std_bounds,
             vae_weight_decay=self.vae_weight_decay,
-            features_extractor_class=self.features_extractor_class,
-            features_extractor_kwargs=self.features_extractor_kwargs,
-            optimizer_class=self.optimizer_class,
-            optimizer_kwargs=self.optimizer_kwargs,
         )
         return data
-
-    def features(self, obs: th.Tensor) -> th.Tensor:
-        """Flatten (preprocessed) observations for the networks: (batch, *obs_shape) -> (batch, features_dim)."""
-        return self.extract_features(obs, self.features_extractor)
-
-    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        return self._predict(obs, deterministic=deterministic)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         assert isinstance(observation, th.Tensor)

@@ -4,21 +4,19 @@ trained alone, offline, exactly as inside BCQ.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import torch as th
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_bcq.baselines.vae_bc.policies import MlpPolicy, VAEBCPolicy
 from sb3_bcq.bcq.policies import VAE
 from sb3_bcq.common.buffers import DatasetSource
 from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
 from sb3_bcq.common.vae import vae_loss
-
-SelfVAEBC = TypeVar("SelfVAEBC", bound="VAEBC")
 
 
 class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
@@ -141,24 +139,6 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
             for name, value in (("vae_loss", loss), ("reconstruction_loss", reconstruction_loss), ("kl_loss", kl)):
                 losses[name].append(value.detach())
         self._record_losses(losses)
-
-    def learn(
-        self: SelfVAEBC,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 1000,
-        tb_log_name: str = "VAEBC",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfVAEBC:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "vae"]
