@@ -1,0 +1,47 @@
+"""The paper's experiments: Appendix C's protocol, grids of runs, and Figures 2-5.
+
+- :mod:`sb3_bcq.experiments.protocol`: evaluations, value estimates (:func:`q_estimate`) and true values as SB3
+  callbacks;
+- :mod:`sb3_bcq.experiments.grid`: grid files, stage planning (datasets, then runs), resumable local and Ray
+  runners;
+- :mod:`sb3_bcq.experiments.figures`: the figures and the summary table;
+- :mod:`sb3_bcq.experiments.scales`: the ``tiny``, ``small`` and ``paper`` sizes.
+
+The command line is ``python -m sb3_bcq.experiments --help`` (one command per figure).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "ProtocolCallback": "sb3_bcq.experiments.protocol",
+    "BehavioralProtocolCallback": "sb3_bcq.experiments.protocol",
+    "ConcurrentProtocolCallback": "sb3_bcq.experiments.protocol",
+    "TrueValueEstimator": "sb3_bcq.experiments.protocol",
+    "q_estimate": "sb3_bcq.experiments.protocol",
+    "rollout_returns": "sb3_bcq.experiments.protocol",
+    "value_estimate": "sb3_bcq.experiments.protocol",
+    "GridSpec": "sb3_bcq.experiments.grid",
+    "plan": "sb3_bcq.experiments.grid",
+    "run_grid": "sb3_bcq.experiments.grid",
+    "grid_status": "sb3_bcq.experiments.grid",
+    "plot_figure": "sb3_bcq.experiments.figures",
+    "write_table": "sb3_bcq.experiments.figures",
+    "SCALES": "sb3_bcq.experiments.scales",
+    "Scale": "sb3_bcq.experiments.scales",
+    "get_scale": "sb3_bcq.experiments.scales",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'sb3_bcq.experiments' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

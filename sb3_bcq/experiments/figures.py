@@ -1,0 +1,558 @@
+"""Figures 2-5 and the summary table, from a grid's finished tasks only.
+
+Each figure has one column per panel (a setting of one env, or for Figure 5 one env of the random batch) and two
+rows: the average return over iterations, and the value estimates. As in the paper:
+
+- returns: each trial thin with the mean in bold (Figures 2 and 4), or the mean with a shaded band of half a
+  standard deviation over seeds (Figures 3 and 5); the behavioural agent's own curve (fixed and concurrent
+  settings) in black; the average return of the episodes in the batch as a straight dashed line;
+- values: each trial's value estimate thin, the mean in bold; the true value (Monte Carlo returns, Appendix C)
+  dotted in the algorithm's colour; the behavioural DDPG's estimates in black where it has them. The axis is
+  logarithmic (symmetric-logarithmic when values are negative) when the values span more than two decades.
+
+Only folders with ``done.json`` are read: partial outputs never reach a figure or a table.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sb3_bcq.experiments.grid import (
+    DONE_NAME,
+    SETTING_TITLES,
+    GridError,
+    Task,
+    data_path,
+    planned_tasks,
+    run_path,
+)
+from sb3_bcq.experiments.protocol import EVALUATIONS_NAME, VALUES_NAME
+
+BEHAVIORAL = "behavioral"
+LABELS = {
+    "bcq": "BCQ",
+    "offline_ddpg": "DDPG",
+    "offline_td3": "TD3",
+    "offline_sac": "SAC",
+    "dqn_discretized": "DQN",
+    "bc": "BC",
+    "vae_bc": "VAE-BC",
+    BEHAVIORAL: "Behavioral",
+}
+COLORS = {
+    "bcq": "tab:red",
+    "offline_ddpg": "tab:blue",
+    "offline_td3": "tab:cyan",
+    "offline_sac": "tab:brown",
+    "dqn_discretized": "tab:orange",
+    "bc": "tab:green",
+    "vae_bc": "tab:purple",
+    BEHAVIORAL: "black",
+}
+LOG_SPAN = 100.0  # two decades
+
+FIGURES: dict[str, dict[str, Any]] = {
+    "figure2": {
+        "title": "Figure 2: DDPG in three off-policy settings",
+        "settings": ["fixed", "concurrent", "imitation"],
+        "algorithms": ["offline_ddpg"],
+        "style": "trials",
+    },
+    "figure3": {
+        "title": "Figure 3: BCQ and the baselines in the settings of Section 3.2",
+        "settings": ["fixed", "concurrent", "imitation"],
+        "algorithms": ["bcq", "offline_ddpg", "dqn_discretized", "bc", "vae_bc"],
+        "style": "band",
+    },
+    "figure4": {
+        "title": "Figure 4: imperfect demonstrations (Batch 4)",
+        "settings": ["noisy"],
+        "algorithms": ["bcq", "offline_ddpg", "dqn_discretized", "bc", "vae_bc"],
+        "style": "trials",
+    },
+    "figure5": {
+        "title": "Figure 5: a random behavioural policy (Appendix B)",
+        "settings": ["random"],
+        "algorithms": ["bcq", "offline_ddpg"],
+        "style": "band",
+        "envs": ["Pendulum-v1", "Reacher-v5"],
+        "panels": "envs",
+    },
+}
+"""What each figure shows."""
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Reading results
+
+
+@dataclass
+class Curve:
+    """
+    One trial's evaluations.
+
+    :param seed: the seed
+    :param timesteps: iterations (env steps for behavioural agents)
+    :param returns: mean return of each evaluation
+    """
+
+    seed: int
+    timesteps: np.ndarray
+    returns: np.ndarray
+
+
+@dataclass
+class ValueCurve:
+    """
+    One trial's value estimates and true values.
+
+    :param seed: the seed
+    :param timesteps: iterations of the value estimates
+    :param q_mean: mean Q over each mini-batch
+    :param true_timesteps: iterations of the true values
+    :param true_value: mean discounted Monte Carlo return
+    :param true_q: mean Q at the same pairs
+    :param true_kind: ``restored`` or ``start_state``
+    """
+
+    seed: int
+    timesteps: np.ndarray
+    q_mean: np.ndarray
+    true_timesteps: np.ndarray
+    true_value: np.ndarray
+    true_q: np.ndarray
+    true_kind: str
+
+
+@dataclass
+class PanelResults:
+    """
+    The finished trials of one setting of one env.
+
+    :param env_id: the env
+    :param setting: the setting
+    :param returns: per agent (algorithms and ``behavioral``), one curve per finished seed
+    :param values: per agent, one value curve per finished seed that has them
+    :param batch_returns: per seed, the average return of the complete episodes in the dataset
+    """
+
+    env_id: str
+    setting: str
+    returns: dict[str, list[Curve]] = field(default_factory=dict)
+    values: dict[str, list[ValueCurve]] = field(default_factory=dict)
+    batch_returns: list[float] = field(default_factory=list)
+
+    @property
+    def empty(self) -> bool:
+        return not any(self.returns.values())
+
+
+def read_evaluations(path: pathlib.Path, seed: int) -> Curve | None:
+    """An ``evaluations.npz`` (SB3's ``EvalCallback`` layout) as a curve of mean returns."""
+    if not path.is_file():
+        return None
+    with np.load(path, allow_pickle=False) as data:
+        timesteps, results = data["timesteps"], data["results"]
+    if timesteps.size == 0:
+        return None
+    return Curve(seed, timesteps.astype(np.int64), results.reshape(len(timesteps), -1).mean(axis=1))
+
+
+def read_values(path: pathlib.Path, seed: int) -> ValueCurve | None:
+    """A protocol ``values.npz``."""
+    if not path.is_file():
+        return None
+    with np.load(path, allow_pickle=False) as data:
+        curve = ValueCurve(
+            seed,
+            data["timesteps"],
+            data["q_mean"],
+            data["true_timesteps"],
+            data["true_value"],
+            data["true_q"],
+            str(data["true_kind"]),
+        )
+    return curve if curve.timesteps.size or curve.true_timesteps.size else None
+
+
+def _batch_return(dataset: pathlib.Path) -> float | None:
+    record = dataset / "provenance.json"
+    if not record.is_file():
+        return None
+    return (json.loads(record.read_text()).get("episodes") or {}).get("mean_return")
+
+
+def _append(target: dict[str, list], agent: str, item: Any) -> None:
+    if item is not None:
+        target.setdefault(agent, []).append(item)
+
+
+def load_panel(
+    root: str | os.PathLike, env_id: str, setting: str, algorithms: Sequence[str], tasks: list[Task] | None = None
+) -> PanelResults:
+    """
+    The finished results of one setting of one env in a grid folder.
+
+    :param root: the grid folder
+    :param env_id: the env
+    :param setting: the setting
+    :param algorithms: the algorithms to read
+    :param tasks: the planned tasks (None: read ``plan.json``)
+    :return: the results (empty lists where nothing finished)
+    """
+    root = pathlib.Path(root)
+    tasks = planned_tasks(root) if tasks is None else tasks
+    planned = {task.path: task for task in tasks}
+    seeds = sorted(
+        {
+            int(task.params["seed"])
+            for task in tasks
+            if task.kind in ("train", "concurrent")
+            and task.params.get("env_id") == env_id
+            and task.path.startswith(f"runs/{env_id}/{setting}/")
+        }
+    )
+    panel = PanelResults(env_id, setting)
+    behavioral_seeds: set[int] = set()
+
+    def finished(path: str) -> bool:
+        if path not in planned:
+            return False
+        record = root / path / DONE_NAME
+        # Finished, and with the settings of the plan (not a stale result of other settings).
+        return record.is_file() and json.loads(record.read_text()).get("config_hash") == planned[path].config_hash
+
+    for seed in seeds:
+        for algo in algorithms:
+            path = run_path(env_id, setting, algo, seed)
+            if not finished(path):
+                continue
+            folder = root / path
+            if setting == "concurrent":
+                _append(panel.returns, algo, read_evaluations(folder / "concurrent" / algo / EVALUATIONS_NAME, seed))
+                _append(panel.values, algo, read_values(folder / "protocol" / algo / VALUES_NAME, seed))
+                if seed not in behavioral_seeds:
+                    # Every cell of a seed runs the same behavioural DDPG (same seed, same settings): draw one.
+                    behavioral_seeds.add(seed)
+                    evaluations = folder / "concurrent" / BEHAVIORAL / EVALUATIONS_NAME
+                    _append(panel.returns, BEHAVIORAL, read_evaluations(evaluations, seed))
+                    _append(panel.values, BEHAVIORAL, read_values(folder / "protocol" / BEHAVIORAL / VALUES_NAME, seed))
+            else:
+                _append(panel.returns, algo, read_evaluations(folder / EVALUATIONS_NAME, seed))
+                _append(panel.values, algo, read_values(folder / VALUES_NAME, seed))
+        if setting == "concurrent":
+            continue
+        dataset_task = data_path(env_id, setting, seed)
+        if not finished(dataset_task):
+            continue
+        value = _batch_return(root / dataset_task / "dataset")
+        if value is not None:
+            panel.batch_returns.append(float(value))
+        if setting == "fixed":
+            folder = root / dataset_task / BEHAVIORAL
+            _append(panel.returns, BEHAVIORAL, read_evaluations(folder / EVALUATIONS_NAME, seed))
+            _append(panel.values, BEHAVIORAL, read_values(folder / VALUES_NAME, seed))
+    return panel
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Plotting
+
+
+def _stack(curves: list[Any], x: str, y: str) -> tuple[np.ndarray, np.ndarray]:
+    """Trials on their common x (the shortest trial's grid, so that a mean is over every trial)."""
+    length = min(len(getattr(curve, x)) for curve in curves)
+    return getattr(curves[0], x)[:length], np.stack([np.asarray(getattr(curve, y))[:length] for curve in curves])
+
+
+def value_scale(values: Sequence[np.ndarray]) -> str:
+    """``log`` (or ``symlog`` with negative values) when finite values span more than two decades, else ``linear``."""
+    finite = np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in values] or [np.zeros(0)])
+    finite = finite[np.isfinite(finite)]
+    magnitude = np.abs(finite[finite != 0])
+    if magnitude.size < 2:
+        return "linear"
+    span = magnitude.max() / max(np.percentile(magnitude, 10), 1e-12)
+    if span <= LOG_SPAN:
+        return "linear"
+    return "log" if finite.min() > 0 else "symlog"
+
+
+def _last_iteration(panel: PanelResults, algorithms: Sequence[str]) -> int:
+    """The last iteration any algorithm (not the behavioural agent) recorded: the x-range of a panel."""
+    last = 0
+    for algo in algorithms:
+        for curve in panel.returns.get(algo, []):
+            last = max(last, int(curve.timesteps[-1]))
+        for values in panel.values.get(algo, []):
+            for steps in (values.timesteps, values.true_timesteps):
+                if steps.size:
+                    last = max(last, int(steps[-1]))
+    return last
+
+
+def _marker(x: np.ndarray) -> str | None:
+    """A marker for a curve of one or two points, which a line alone would hide."""
+    return "o" if len(x) <= 2 else None
+
+
+def _plot_returns(ax: Any, panel: PanelResults, algorithms: Sequence[str], style: str) -> None:
+    for agent in [*algorithms, BEHAVIORAL]:
+        curves = panel.returns.get(agent) or []
+        if not curves:
+            continue
+        color, label = COLORS.get(agent), LABELS.get(agent, agent)
+        x, ys = _stack(curves, "timesteps", "returns")
+        mean = ys.mean(axis=0)
+        if style == "band":
+            half_std = 0.5 * ys.std(axis=0)
+            ax.fill_between(x, mean - half_std, mean + half_std, color=color, alpha=0.2, linewidth=0)
+            ax.plot(x, mean, color=color, linewidth=1.8, label=label, marker=_marker(x))
+        else:
+            for curve in curves:
+                ax.plot(curve.timesteps, curve.returns, color=color, linewidth=0.6, alpha=0.5)
+            ax.plot(x, mean, color=color, linewidth=2.0, label=label, marker=_marker(x))
+    if panel.batch_returns:
+        ax.axhline(float(np.mean(panel.batch_returns)), color="0.35", linestyle="--", linewidth=1.2, label="Batch")
+
+
+def _plot_values(ax: Any, panel: PanelResults, algorithms: Sequence[str]) -> None:
+    plotted = []
+    for agent in [*algorithms, BEHAVIORAL]:
+        curves = panel.values.get(agent) or []
+        estimated = [curve for curve in curves if curve.timesteps.size]
+        color, label = COLORS.get(agent), LABELS.get(agent, agent)
+        if estimated:
+            for curve in estimated:
+                ax.plot(curve.timesteps, curve.q_mean, color=color, linewidth=0.6, alpha=0.5)
+            x, ys = _stack(estimated, "timesteps", "q_mean")
+            ax.plot(x, ys.mean(axis=0), color=color, linewidth=2.0, label=label)
+            plotted.append(ys)
+        true = [curve for curve in curves if curve.true_timesteps.size]
+        if true:
+            x, ys = _stack(true, "true_timesteps", "true_value")
+            kind = "start states" if true[0].true_kind == "start_state" else "true"
+            ax.plot(x, ys.mean(axis=0), color=color, linestyle=":", linewidth=2.0, label=f"{label} ({kind} value)")
+            plotted.append(ys)
+    scale = value_scale(plotted)
+    if scale == "symlog":
+        magnitude = np.abs(np.concatenate([p.ravel() for p in plotted]))
+        # Linear within ±1 at least: values near zero of either sign would otherwise crowd the ticks.
+        threshold = float(np.percentile(magnitude[magnitude > 0], 25)) if np.any(magnitude > 0) else 1.0
+        ax.set_yscale("symlog", linthresh=max(threshold, 1.0))
+    elif scale == "log":
+        ax.set_yscale("log")
+
+
+def plot_panels(
+    panels: list[PanelResults],
+    algorithms: Sequence[str],
+    path_stem: str | os.PathLike,
+    title: str = "",
+    style: str = "band",
+    formats: Sequence[str] = ("png", "pdf"),
+) -> list[pathlib.Path]:
+    """
+    Draw panels side by side, returns above values, and save them.
+
+    :param panels: one per column
+    :param algorithms: the algorithms to draw (with the behavioural agent wherever it has results)
+    :param path_stem: the output path without suffix
+    :param title: the figure's title
+    :param style: ``band`` (mean, half standard deviation shaded) or ``trials`` (each trial thin, mean bold)
+    :param formats: file formats (suffixes) to write
+    :return: the written files
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if style not in ("band", "trials"):
+        raise ValueError(f"style must be 'band' or 'trials', got {style!r}")
+    # Wide enough for the title and a legend row even with one panel.
+    figure = Figure(figsize=(max(4.2 * len(panels), 8.0), 6.8), layout="constrained")
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(2, len(panels), squeeze=False)
+    for column, panel in enumerate(panels):
+        top, bottom = axes[0, column], axes[1, column]
+        _plot_returns(top, panel, algorithms, style)
+        _plot_values(bottom, panel, algorithms)
+        top.set_title(f"{panel.env_id}: {SETTING_TITLES.get(panel.setting, panel.setting)}")
+        last = _last_iteration(panel, algorithms)
+        if last:
+            # The behavioural DDPG of the fixed setting runs longer than the learners train: show the learners' range.
+            for ax in (top, bottom):
+                ax.set_xlim(0, last)
+        top.set_ylabel("Average return")
+        bottom.set_ylabel("Estimated value")
+        bottom.set_xlabel("Iterations")
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
+            if panel.empty:
+                ax.text(0.5, 0.5, "no finished runs", transform=ax.transAxes, ha="center", va="center")
+    handles: dict[str, Any] = {}
+    for ax in axes.ravel():
+        for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(label, handle)
+    if handles:
+        figure.legend(list(handles.values()), list(handles), loc="outside lower center", ncols=min(len(handles), 4))
+    if title:
+        figure.suptitle(title)
+    stem = pathlib.Path(path_stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    written = []
+    for suffix in formats:
+        path = stem.with_name(f"{stem.name}.{suffix}")
+        tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}.{suffix}")
+        figure.savefig(tmp, format=suffix)
+        os.replace(tmp, path)
+        written.append(path)
+    return written
+
+
+def figure_panels(
+    root: str | os.PathLike, figure: str, envs: Sequence[str] | None = None
+) -> list[tuple[str, list[PanelResults]]]:
+    """
+    :param root: the grid folder
+    :param figure: ``figure2`` ... ``figure5``
+    :param envs: the envs (None: the figure's, or every env of the grid)
+    :return: (file stem, panels) per output file
+    """
+    if figure not in FIGURES:
+        raise GridError(f"unknown figure {figure!r}; figures: {', '.join(FIGURES)}")
+    spec = FIGURES[figure]
+    tasks = planned_tasks(root)
+    if envs is None:
+        grid_envs = sorted({task.params["env_id"] for task in tasks if "env_id" in task.params})
+        envs = [env for env in spec.get("envs", grid_envs) if env in grid_envs] or grid_envs
+    if spec.get("panels") == "envs":
+        panels = [
+            load_panel(root, env, setting, spec["algorithms"], tasks) for env in envs for setting in spec["settings"]
+        ]
+        return [(figure, panels)]
+    return [
+        (f"{figure}_{env}", [load_panel(root, env, setting, spec["algorithms"], tasks) for setting in spec["settings"]])
+        for env in envs
+    ]
+
+
+def plot_figure(
+    root: str | os.PathLike,
+    figure: str,
+    envs: Sequence[str] | None = None,
+    out: str | os.PathLike | None = None,
+    formats: Sequence[str] = ("png", "pdf"),
+) -> list[pathlib.Path]:
+    """
+    Draw one of the paper's figures from a grid folder's finished tasks.
+
+    :param root: the grid folder
+    :param figure: ``figure2`` ... ``figure5``
+    :param envs: the envs (None: the figure's, or every env of the grid)
+    :param out: the output folder (None: ``root/figures``)
+    :param formats: file formats to write
+    :return: the written files
+    """
+    spec = FIGURES.get(figure)
+    if spec is None:
+        raise GridError(f"unknown figure {figure!r}; figures: {', '.join(FIGURES)}")
+    out = pathlib.Path(root) / "figures" if out is None else pathlib.Path(out)
+    written = []
+    for stem, panels in figure_panels(root, figure, envs):
+        written += plot_panels(panels, spec["algorithms"], out / stem, spec["title"], spec["style"], formats)
+    return written
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# The summary table
+
+
+def _mean_std(values: Sequence[float]) -> str:
+    if not values:
+        return "–"
+    array = np.asarray(values, dtype=np.float64)
+    return f"{array.mean():.1f} ± {array.std():.1f} ({array.size})"
+
+
+def summary_table(panels: list[PanelResults], algorithms: Sequence[str]) -> str:
+    """
+    Markdown tables: the final return of each algorithm in each panel (mean ± std over seeds, seeds in
+    parentheses) beside the behavioural return (the batch's average episode return; in the concurrent setting, the
+    behavioural agent's final evaluation), and the final value estimate beside the final true value.
+
+    :param panels: the columns
+    :param algorithms: the rows
+    :return: the markdown
+    """
+    header = "| | " + " | ".join(f"{p.env_id} {SETTING_TITLES.get(p.setting, p.setting)}" for p in panels) + " |"
+    rule = "|---|" + "---|" * len(panels)
+    lines = ["Final average return, mean ± std over seeds (number of seeds).", "", header, rule]
+    for algo in algorithms:
+        cells = [_mean_std([float(curve.returns[-1]) for curve in p.returns.get(algo, [])]) for p in panels]
+        lines.append(f"| {LABELS.get(algo, algo)} | " + " | ".join(cells) + " |")
+    behavioral = []
+    for p in panels:
+        if p.setting == "concurrent":
+            behavioral.append(_mean_std([float(curve.returns[-1]) for curve in p.returns.get(BEHAVIORAL, [])]))
+        else:
+            behavioral.append(_mean_std(p.batch_returns))
+    lines.append("| Behavioral (batch; concurrent: agent) | " + " | ".join(behavioral) + " |")
+    lines += ["", "Final value estimate / final true value, means over seeds.", "", header, rule]
+    for algo in algorithms:
+        cells = []
+        for p in panels:
+            curves = p.values.get(algo, [])
+            q = [float(c.q_mean[-1]) for c in curves if c.q_mean.size]
+            true = [float(c.true_value[-1]) for c in curves if c.true_value.size]
+            cells.append(
+                "–"
+                if not q and not true
+                else f"{np.mean(q) if q else float('nan'):.1f} / {np.mean(true) if true else float('nan'):.1f}"
+            )
+        if any(cell != "–" for cell in cells):
+            lines.append(f"| {LABELS.get(algo, algo)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_table(
+    root: str | os.PathLike, figure: str, envs: Sequence[str] | None = None, out: str | os.PathLike | None = None
+) -> tuple[pathlib.Path, str]:
+    """
+    Write a figure's summary table as markdown (``root/tables/<figure>.md`` by default).
+
+    :return: the file and its text
+    """
+    spec = FIGURES[figure]
+    panels = [panel for _, group in figure_panels(root, figure, envs) for panel in group]
+    text = f"# {spec['title']}\n\n" + summary_table(panels, spec["algorithms"])
+    path = (pathlib.Path(root) / "tables" / f"{figure}.md") if out is None else pathlib.Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return path, text
+
+
+__all__ = [
+    "FIGURES",
+    "Curve",
+    "PanelResults",
+    "ValueCurve",
+    "figure_panels",
+    "load_panel",
+    "plot_figure",
+    "plot_panels",
+    "read_evaluations",
+    "read_values",
+    "summary_table",
+    "value_scale",
+    "write_table",
+]

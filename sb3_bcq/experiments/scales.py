@@ -1,0 +1,309 @@
+"""Named experiment sizes: ``tiny`` (tests), ``small`` (a 2-core CPU in a few hours), ``paper`` (Appendix C).
+
+Every size in a grid comes from one :class:`Scale`; a grid file may override single fields (``overrides:``).
+
+``paper``
+    The paper's sizes as the issue states them: 1M-transition buffers (Batch 1: a DDPG trained for 1M steps; Batch 3:
+    1M expert transitions), experts from 15 DDPG seeds of 1M steps keeping the best 5, Batch 4's 100k noisy
+    transitions, Appendix B's 5000 random transitions, 300k iterations (the length of the x-axes of Figures 2-5),
+    5 seeds, the protocol of Appendix C (evaluation every 5000 iterations over 10 episodes, value estimates every 2500
+    over mini-batches of 100, true values from 100 buffer pairs). The concurrent setting runs its behavioural DDPG
+    for as many steps as the others train (300k), since there one iteration is one env step; Appendix C's "1 million
+    time steps" would give that setting alone 3.3 times the iterations of the plotted range.
+
+``small``
+    A stated reduction that fits all four Hopper-v5 settings (fixed, concurrent, imitation, robust imitation) x the
+    five algorithms (BCQ, offline DDPG, discretized DQN, BC, VAE-BC) on a 2-core CPU in about four hours.
+
+    The arithmetic, with the rates measured on the project's 2-core machine while other work shared it (gradient
+    steps per second, one torch thread, 400-300 networks, batch 100; :data:`RATES`): BCQ 17, offline DDPG 40, DQN 87,
+    BC 126, VAE-BC 64, together 0.119 s per iteration for the five; the behavioural DDPG 170 env steps per second
+    (its own training included). With S seeds and I iterations:
+
+    - offline settings (fixed, imitation, noisy): 3 x S x I x 0.119 s;
+    - concurrent: each cell also runs its own behavioural DDPG, S x I x (0.119 + 5/170) = S x I x 0.148 s;
+    - data: fixed buffers S x T/170 s, experts K x T/170 s, imitation and noisy collection ~1 ms per transition;
+    - protocol: BCQ's evaluation (~3 ms per step with its 100 candidates) and true values (~2.7 ms per env-step for
+      the 100 lockstep rollouts) add roughly 15-25% to BCQ's runs; the other algorithms' are negligible.
+
+    The issue's example (T = 100k, I = 50k, S = 3) costs 3 x 3 x 50k x 0.119 + 3 x 50k x 0.148 = 53.6k + 22.2k s of
+    training, plus ~3k s of data and ~8k s of protocol: ~87k CPU-seconds, 12 hours on 2 cores. It does not fit.
+    The iterations are what BCQ needs most (in the paper it takes tens of thousands of iterations to reach the
+    behavioural return on the fixed buffer), so seeds go first: ``small`` keeps **2 seeds**, buffers and experts of
+    **100k** transitions (T = 100k env steps for the behavioural and expert DDPGs, which are cheap), **25k
+    iterations** for every algorithm and setting (concurrent: 25k env steps), and 3 experts of which the best 2 are
+    kept (one per seed). Cost: training 3 x 2 x 25k x 0.119 = 17.8k s, concurrent 2 x 25k x 0.148 = 7.4k s, data
+    2 x 588 + 3 x 588 + 4 x 100 = 3.3k s, protocol ~4.7k s (BCQ's true values at 10k, 20k and 25k iterations, with
+    rollouts assumed 500 steps long, are most of it): about 33k CPU-seconds, **4.6 hours on 2 cores** with the
+    grid's two workers kept busy. :func:`estimate_seconds` gives the per-task numbers (the ``--dry-run`` and
+    ``status`` commands sum them); Appendix B's random study (:file:`grids/random_small.yml`, Figure 5) adds 1.5
+    hours.
+
+    25k iterations are 8% of the paper's 300k. In Figures 3-4 most of BCQ's and the baselines' separation appears
+    within the first 50k iterations, so the shape of the comparison should show; the late divergence of DDPG's and
+    DQN's value estimates and anything slower will not. Two seeds give a band, not a standard deviation to trust.
+    The concurrent setting is the most reduced: its behavioural DDPG sees only 25k steps of Hopper.
+
+``tiny``
+    Seconds-long runs for the tests: Pendulum-v1 or InvertedPendulum-v5, a few hundred steps, 32-32 networks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from dataclasses import dataclass
+from typing import Any
+
+# Appendix C's protocol.
+PAPER_EVAL_FREQ = 5_000
+PAPER_EVAL_EPISODES = 10
+PAPER_VALUE_FREQ = 2_500
+PAPER_VALUE_BATCH = 100
+PAPER_TRUE_VALUE_PAIRS = 100
+PAPER_SEEDS = 5
+
+RATES: dict[str, float] = {
+    # Gradient steps per second (one torch thread, 400-300 networks, batch 100, 2 shared cores).
+    "bcq": 17.0,
+    "offline_ddpg": 40.0,
+    "offline_td3": 35.0,
+    "offline_sac": 25.0,
+    "dqn_discretized": 87.0,
+    "bc": 126.0,
+    "vae_bc": 64.0,
+    # Behavioural DDPG: env steps per second, its own training included.
+    "behavioral": 170.0,
+    # Collecting a dataset with a fixed policy: transitions per second.
+    "collect": 1_000.0,
+}
+"""Measured rates used by :func:`estimate_seconds` (see the module docstring)."""
+
+# Seconds per policy step when acting, for the protocol's evaluations and true values (BCQ scores 100 candidates).
+ACT_SECONDS = {"bcq": 3.2e-3, "default": 4e-4}
+# Seconds per env-step of the batched true-value rollouts (per rollout, the batched network call shared out).
+ROLLOUT_SECONDS = {"bcq": 2.7e-3, "default": 2e-4}
+# Assumed average episode length of an evaluation and of a true-value rollout (Hopper's time limit is 1000).
+ASSUMED_EPISODE_STEPS = 500
+
+
+@dataclass(frozen=True)
+class Scale:
+    """
+    The sizes of one experiment grid.
+
+    :param name: the scale's name
+    :param n_seeds: seeds per setting (5, Appendix C), used when a grid names no seeds
+    :param behavioral_steps: env steps of the Batch 1 DDPG, the fixed buffer's size (1M)
+    :param expert_steps: env steps of each expert DDPG (1M)
+    :param n_experts: DDPG seeds trained for experts (15, Batch 3)
+    :param keep_experts: best experts kept (5, Batch 3); seed i of a grid uses expert ``i % keep_experts``
+    :param expert_first_seed: seed of the first expert, apart from the grid's seeds so that no expert replays a
+        behavioural run
+    :param imitation_size: Batch 3 transitions (1M)
+    :param noisy_size: Batch 4 transitions (100k)
+    :param random_size: Appendix B transitions (5000)
+    :param iterations: gradient steps of every offline run (300k)
+    :param concurrent_steps: env steps of the concurrent setting, one iteration each (300k, see the module docstring)
+    :param eval_freq: evaluate every this many iterations (5000, Appendix C)
+    :param n_eval_episodes: episodes per evaluation (10, Appendix C)
+    :param value_freq: value estimates every this many iterations (2500, Appendix C)
+    :param value_batch_size: pairs per value estimate (100, Appendix C)
+    :param true_value_freq: true value every this many iterations (and at the last one); 0: never
+    :param n_true_value_pairs: buffer pairs per true value (100, Appendix C)
+    :param true_value_max_steps: cut each true-value rollout after this many steps (None: to the episode's end)
+    :param checkpoint_freq: checkpoint the behavioural DDPGs every this many env steps (0: never)
+    :param net_arch: hidden sizes of every network (None: the zoo configs', Figure 6's 400-300)
+    :param learning_starts: uniform warm-up steps of the behavioural DDPGs (None: Appendix D's per env)
+    :param description: one line on what the scale is for
+    """
+
+    name: str
+    n_seeds: int = PAPER_SEEDS
+    behavioral_steps: int = 1_000_000
+    expert_steps: int = 1_000_000
+    n_experts: int = 15
+    keep_experts: int = 5
+    expert_first_seed: int = 1_000
+    imitation_size: int = 1_000_000
+    noisy_size: int = 100_000
+    random_size: int = 5_000
+    iterations: int = 300_000
+    concurrent_steps: int = 300_000
+    eval_freq: int = PAPER_EVAL_FREQ
+    n_eval_episodes: int = PAPER_EVAL_EPISODES
+    value_freq: int = PAPER_VALUE_FREQ
+    value_batch_size: int = PAPER_VALUE_BATCH
+    true_value_freq: int = 25_000
+    n_true_value_pairs: int = PAPER_TRUE_VALUE_PAIRS
+    true_value_max_steps: int | None = None
+    checkpoint_freq: int = 50_000
+    net_arch: tuple[int, ...] | None = None
+    learning_starts: int | None = None
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        positive = (
+            "n_seeds",
+            "behavioral_steps",
+            "expert_steps",
+            "n_experts",
+            "keep_experts",
+            "imitation_size",
+            "noisy_size",
+            "random_size",
+            "iterations",
+            "concurrent_steps",
+            "n_eval_episodes",
+            "value_batch_size",
+            "n_true_value_pairs",
+        )
+        for name in positive:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise ValueError(f"scale {self.name!r}: {name} must be a positive integer, got {value!r}")
+        for name in ("eval_freq", "value_freq", "true_value_freq", "checkpoint_freq", "expert_first_seed"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(
+                    f"scale {self.name!r}: {name} must be a non-negative integer (0: never), got {value!r}"
+                )
+        if self.keep_experts > self.n_experts:
+            raise ValueError(f"scale {self.name!r}: cannot keep {self.keep_experts} of {self.n_experts} experts")
+        if self.true_value_max_steps is not None and self.true_value_max_steps <= 0:
+            raise ValueError(f"scale {self.name!r}: true_value_max_steps must be positive or None")
+        if self.net_arch is not None:
+            object.__setattr__(self, "net_arch", tuple(int(size) for size in self.net_arch))
+            if not self.net_arch or min(self.net_arch) <= 0:
+                raise ValueError(f"scale {self.name!r}: net_arch must be positive layer sizes, got {self.net_arch}")
+
+    def replace(self, **overrides: Any) -> Scale:
+        """
+        :param overrides: fields to change
+        :return: a copy with those fields changed (its name marks it as changed)
+        """
+        fields = {field.name for field in dataclasses.fields(self)}
+        unknown = sorted(set(overrides) - fields)
+        if unknown:
+            close = {name: difflib.get_close_matches(name, sorted(fields), n=1) for name in unknown}
+            hints = ", ".join(
+                f"{name!r}" + (f" (did you mean {close[name][0]!r}?)" if close[name] else "") for name in unknown
+            )
+            raise ValueError(f"unknown scale field(s) {hints}; fields: {', '.join(sorted(fields))}")
+        if not overrides:
+            return self
+        name = overrides.pop("name", None) or f"{self.name}+overrides"
+        return dataclasses.replace(self, name=name, **overrides)
+
+    def to_json(self) -> dict[str, Any]:
+        """:return: the fields as JSON types"""
+        record = dataclasses.asdict(self)
+        record["net_arch"] = None if self.net_arch is None else list(self.net_arch)
+        return record
+
+
+SCALES: dict[str, Scale] = {
+    "paper": Scale(name="paper", description="Appendix C's sizes: 1M-transition buffers, 300k iterations, 5 seeds"),
+    "small": Scale(
+        name="small",
+        n_seeds=2,
+        behavioral_steps=100_000,
+        expert_steps=100_000,
+        n_experts=3,
+        keep_experts=2,
+        imitation_size=100_000,
+        noisy_size=100_000,
+        iterations=25_000,
+        concurrent_steps=25_000,
+        true_value_freq=10_000,
+        checkpoint_freq=10_000,
+        description="100k-transition buffers, 25k iterations, 2 seeds: the four Hopper-v5 settings in ~4 h on 2 cores",
+    ),
+    "tiny": Scale(
+        name="tiny",
+        n_seeds=1,
+        behavioral_steps=300,
+        expert_steps=300,
+        n_experts=2,
+        keep_experts=1,
+        imitation_size=300,
+        noisy_size=300,
+        random_size=400,
+        iterations=200,
+        concurrent_steps=300,
+        eval_freq=100,
+        n_eval_episodes=2,
+        value_freq=50,
+        value_batch_size=32,
+        true_value_freq=100,
+        n_true_value_pairs=8,
+        checkpoint_freq=0,
+        net_arch=(32, 32),
+        learning_starts=100,
+        description="seconds-long runs for the tests (Pendulum-v1, InvertedPendulum-v5)",
+    ),
+}
+"""The named scales."""
+
+
+def get_scale(name: str | Scale, overrides: dict[str, Any] | None = None) -> Scale:
+    """
+    :param name: a scale name (``tiny``, ``small``, ``paper``) or a :class:`Scale`
+    :param overrides: fields to change
+    :return: the scale
+    """
+    if isinstance(name, Scale):
+        scale = name
+    elif name in SCALES:
+        scale = SCALES[name]
+    else:
+        raise ValueError(f"unknown scale {name!r}; named scales: {', '.join(SCALES)}")
+    return scale.replace(**dict(overrides or {}))
+
+
+def _protocol_seconds(algo: str, scale: Scale, iterations: int) -> float:
+    """Evaluations and true values of one run (value estimates are one small forward pass: negligible)."""
+    act = ACT_SECONDS.get(algo, ACT_SECONDS["default"])
+    rollout = ROLLOUT_SECONDS.get(algo, ROLLOUT_SECONDS["default"])
+    steps = ASSUMED_EPISODE_STEPS
+    evaluations = iterations // scale.eval_freq if scale.eval_freq else 0
+    seconds = evaluations * scale.n_eval_episodes * steps * act
+    if scale.true_value_freq and algo not in ("bc", "vae_bc"):
+        true_values = iterations // scale.true_value_freq + 1
+        horizon = min(steps, scale.true_value_max_steps or steps)
+        seconds += true_values * scale.n_true_value_pairs * horizon * rollout
+    return seconds
+
+
+def estimate_seconds(kind: str, scale: Scale, algo: str | None = None) -> float:
+    """
+    A rough single-core estimate of one grid task, from :data:`RATES` (see the module docstring).
+
+    :param kind: the task kind (``train``, ``concurrent``, ``fixed_data``, ``expert``, ``experts``,
+        ``imitation_data``, ``noisy_data``, ``random_data``)
+    :param scale: the grid's scale
+    :param algo: the algorithm of a ``train`` or ``concurrent`` task
+    :return: seconds
+    """
+    behavioral = RATES["behavioral"]
+    if kind == "train":
+        assert algo is not None
+        return scale.iterations / RATES.get(algo, RATES["bcq"]) + _protocol_seconds(algo, scale, scale.iterations)
+    if kind == "concurrent":
+        assert algo is not None
+        steps = scale.concurrent_steps
+        return steps / RATES.get(algo, RATES["bcq"]) + steps / behavioral + _protocol_seconds(algo, scale, steps)
+    if kind == "fixed_data":
+        return scale.behavioral_steps / behavioral
+    if kind == "expert":
+        return scale.expert_steps / behavioral
+    if kind == "imitation_data":
+        return scale.imitation_size / RATES["collect"]
+    if kind == "noisy_data":
+        return scale.noisy_size / RATES["collect"]
+    if kind == "random_data":
+        return scale.random_size / RATES["collect"]
+    return 1.0
+
+
+__all__ = ["RATES", "SCALES", "Scale", "estimate_seconds", "get_scale"]

@@ -1,0 +1,443 @@
+"""The experiments: Appendix C's protocol (value estimates, true values), grids (local and Ray), figures, scales."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+from gymnasium.wrappers import TimeLimit
+from stable_baselines3.common.buffers import ReplayBuffer
+
+from sb3_bcq import BC, BCQ, VAEBC, DiscretizedDQN, OfflineDDPG
+from sb3_bcq.datasets import kinds
+from sb3_bcq.datasets.behavioral import PaperDDPGPolicy
+from sb3_bcq.datasets.io import load_dataset
+from sb3_bcq.datasets.simstate import restore
+from sb3_bcq.experiments import figures, grid, protocol
+from sb3_bcq.experiments.__main__ import main as cli
+from sb3_bcq.experiments.scales import SCALES, estimate_seconds, get_scale
+
+SMALL_NET = {"net_arch": [32, 32]}
+TINY_GRID = {
+    "name": "tiny-test",
+    "scale": "tiny",
+    "envs": ["Pendulum-v1"],
+    "settings": ["random"],
+    "algorithms": ["bcq", "offline_ddpg"],
+    "seeds": [0],
+}
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# True values
+
+
+class LineWalk(gym.Env):
+    """x' = x + a, reward x'; terminates once x' >= 3. Deterministic, its whole state is ``x``."""
+
+    observation_space = spaces.Box(-10.0, 10.0, (1,), np.float32)
+    action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self) -> None:
+        self.x = 0.0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = 0.0
+        return np.array([self.x], dtype=np.float32), {}
+
+    def step(self, action):
+        self.x += float(action[0])
+        return np.array([self.x], dtype=np.float32), self.x, self.x >= 3.0, False, {}
+
+
+class ConstantPolicy:
+    """What the estimator needs of a model: a batched deterministic ``predict`` (no value function)."""
+
+    def __init__(self, action: float, gamma: float) -> None:
+        self.action, self.gamma = action, gamma
+
+    def predict(self, obs, deterministic=True):
+        return np.full((len(obs), 1), self.action, dtype=np.float32), None
+
+
+def test_true_value_matches_hand_computed_discounted_returns() -> None:
+    # Three stored pairs (x, a, elapsed steps) of a 5-step LineWalk; then the policy always adds 0.25; γ = 0.9.
+    pairs = [(1.0, 0.5, 2), (2.0, 0.5, 0), (0.0, -1.0, 4)]
+    expected = {
+        0: (1.5 + 0.9 * 1.75 + 0.81 * 2.0, 3),  # 3 steps left: 1.5, 1.75, 2.0, then the time limit
+        1: (2.5 + 0.9 * 2.75 + 0.81 * 3.0, 3),  # terminates on reaching 3.0
+        2: (-1.0, 1),  # one step left
+    }
+    env = LineWalk()
+    buffer = ReplayBuffer(3, env.observation_space, env.action_space, device="cpu")
+    for x, a, _ in pairs:
+        buffer.add(np.array([[x]]), np.array([[x + a]]), np.array([[a]]), np.array([x + a]), np.array([False]), [{}])
+
+    def put_back(wrapped: gym.Env, index: int) -> None:
+        wrapped.unwrapped.x = pairs[index][0]
+        wrapped._elapsed_steps = pairs[index][2]
+
+    estimator = protocol.TrueValueEstimator(lambda: TimeLimit(LineWalk(), 5), None, n_pairs=12, restore=put_back)
+    assert estimator.kind == protocol.RESTORED
+    result = estimator.estimate(ConstantPolicy(0.25, gamma=0.9), buffer)
+    assert set(result.indices.tolist()) == {0, 1, 2}  # 12 draws from 3 pairs
+    np.testing.assert_allclose(result.returns, [expected[int(i)][0] for i in result.indices], atol=1e-6)
+    np.testing.assert_array_equal(result.lengths, [expected[int(i)][1] for i in result.indices])
+    assert result.replay_error < 1e-6  # the first step reproduces the stored reward
+    assert result.q is None and result.mean == pytest.approx(np.mean(result.returns))
+
+
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "InvertedPendulum-v5"])
+def test_true_value_equals_a_sequential_replay_of_the_stored_states(tmp_path: pathlib.Path, env_id: str) -> None:
+    """The lockstep estimator against one env replayed pair by pair; the time left comes from the stored states."""
+    dataset = load_dataset(kinds.make_random(env_id, 300, tmp_path / "data", seed=3, progress_bar=False).path)
+    states, buffer = dataset.sim_states, dataset.buffer
+    assert states is not None
+    low = gym.make(env_id).action_space.low
+    policy = ConstantPolicy(float(low[0]) * 0.3, gamma=0.95)
+    estimator = protocol.TrueValueEstimator(lambda: gym.make(env_id), states, n_pairs=6, seed=1)
+    result = estimator.estimate(policy, buffer)
+
+    replay = gym.make(env_id)
+    replay.reset(seed=0)
+    for index, ret, length in zip(result.indices, result.returns, result.lengths, strict=True):
+        restore(replay, states.qpos[index], states.qvel[index], int(states.elapsed_steps[index]))
+        action = protocol.unscale_action(replay.action_space, buffer.actions[index, 0])
+        total, discount, steps = 0.0, 1.0, 0
+        while True:
+            _, reward, terminated, truncated, _ = replay.step(action)
+            total, discount, steps = total + discount * reward, discount * 0.95, steps + 1
+            if terminated or truncated:
+                break
+            action = policy.predict(np.zeros((1, 1)))[0][0]
+        assert ret == pytest.approx(total, rel=1e-9, abs=1e-9)
+        assert length == steps
+        if env_id == "Pendulum-v1":  # never terminates: the rollout is exactly the time left
+            assert length == 200 - states.elapsed_steps[index]
+    assert result.replay_error < 1e-4
+
+
+def test_true_value_falls_back_to_start_states_when_not_restorable(pendulum_buffer: ReplayBuffer) -> None:
+    model = BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer, seed=0, policy_kwargs=SMALL_NET)
+    estimator = protocol.TrueValueEstimator(lambda: gym.make("Pendulum-v1"), None, n_pairs=3)
+    result = estimator.estimate(model, None)
+    assert result.kind == protocol.START_STATE == estimator.kind
+    np.testing.assert_array_equal(result.lengths, [200, 200, 200])  # full episodes from reset
+    assert np.all(result.returns < 0) and result.q is not None and result.q.shape == (3,)
+    assert np.isnan(result.replay_error)
+
+
+def test_q_estimate_for_every_algorithm(pendulum_buffer: ReplayBuffer) -> None:
+    obs, actions = pendulum_buffer.observations[:7, 0], pendulum_buffer.actions[:7, 0]
+    kwargs = {"replay_buffer": pendulum_buffer, "seed": 0, "device": "cpu"}
+    bcq = BCQ("MlpPolicy", "Pendulum-v1", policy_kwargs=SMALL_NET, **kwargs)
+    ddpg = OfflineDDPG(PaperDDPGPolicy, "Pendulum-v1", policy_kwargs=SMALL_NET, **kwargs)
+    dqn = DiscretizedDQN("MlpPolicy", "Pendulum-v1", policy_kwargs=SMALL_NET, **kwargs)
+    import torch as th
+
+    tensors = th.as_tensor(obs), th.as_tensor(actions)
+    with th.no_grad():
+        own = {
+            "bcq": bcq.policy.q_value(*tensors),
+            "ddpg": ddpg.critic.q1_forward(*tensors),
+            "dqn": dqn.policy.q_value(*tensors),
+        }
+    for name, model in (("bcq", bcq), ("ddpg", ddpg), ("dqn", dqn)):
+        values = protocol.q_estimate(model, obs, actions)
+        assert values.shape == (7,)
+        np.testing.assert_allclose(values, own[name].numpy().ravel(), rtol=1e-6)
+    for cls in (BC, VAEBC):
+        assert (
+            protocol.q_estimate(cls("MlpPolicy", "Pendulum-v1", policy_kwargs=SMALL_NET, **kwargs), obs, actions)
+            is None
+        )
+    mean, std = protocol.value_estimate(bcq, pendulum_buffer, np.random.default_rng(0), batch_size=100)
+    assert np.isfinite(mean) and std >= 0
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# The behavioural and concurrent protocol callbacks
+
+
+def test_concurrent_protocol_records_learners_and_behavioral_agent(tmp_path: pathlib.Path) -> None:
+    callback = protocol.ConcurrentProtocolCallback(
+        tmp_path / "protocol", "Pendulum-v1", 300, seed=0, value_freq=50, value_batch_size=16, true_value_freq=150,
+        n_true_value_pairs=4,
+    )  # fmt: skip
+    kinds.run_concurrent(
+        "Pendulum-v1",
+        300,
+        tmp_path / "run",
+        learners=["bcq"],
+        eval_freq=150,
+        n_eval_episodes=1,
+        learner_kwargs={"bcq": {"policy_kwargs": SMALL_NET}},
+        learning_starts=100,
+        net_arch=[32, 32],
+        checkpoint_freq=0,
+        progress_bar=False,
+        callback=callback,
+    )
+    learner = np.load(tmp_path / "protocol" / "bcq" / "values.npz")
+    np.testing.assert_array_equal(learner["timesteps"], [50, 100, 150, 200, 250, 300])
+    np.testing.assert_array_equal(learner["true_timesteps"], [150, 300])
+    assert str(learner["true_kind"]) == protocol.RESTORED and np.all(learner["true_replay_error"] < 1e-4)
+    assert learner["true_returns"].shape == (2, 4) and np.all(learner["true_lengths"] >= 1)
+    behavioral = np.load(tmp_path / "protocol" / "behavioral" / "values.npz")
+    assert behavioral["timesteps"].size == 6 and behavioral["true_timesteps"].size == 0
+    assert not np.allclose(behavioral["q_mean"], learner["q_mean"])  # two critics, not one read twice
+
+
+def test_value_logs_resume_at_a_checkpoint(tmp_path: pathlib.Path) -> None:
+    log = protocol.ValueLog(tmp_path / "values.npz")
+    for step in (100, 200, 300):
+        log.add_estimate(step, float(step), 1.0)
+    estimate = protocol.TrueValue(protocol.RESTORED, np.ones(2), np.ones(2, dtype=np.int64), np.zeros(2))
+    log.add_true_value(300, estimate, 0.99, None)
+    resumed = protocol.ValueLog(tmp_path / "values.npz")
+    resumed.resume(200)  # the run continues from a checkpoint at step 200: later records are redone
+    assert resumed.timesteps == [100, 200] and resumed.true_timesteps == []
+    evaluations = protocol.EvaluationLog(tmp_path / "evaluations.npz")
+    evaluations.add(100, [1.0, 2.0], [5, 5])
+    evaluations.add(200, [3.0, 4.0], [5, 5])
+    again = protocol.EvaluationLog(tmp_path / "evaluations.npz")
+    again.resume(150)
+    assert again.timesteps == [100] and np.load(tmp_path / "evaluations.npz")["results"].shape == (1, 2)
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# Scales and grid specs
+
+
+def test_scales_and_the_small_budget() -> None:
+    paper, small = SCALES["paper"], SCALES["small"]
+    assert (paper.behavioral_steps, paper.iterations, paper.n_seeds) == (1_000_000, 300_000, 5)
+    assert (paper.eval_freq, paper.n_eval_episodes, paper.value_freq, paper.n_true_value_pairs) == (5000, 10, 2500, 100)
+    assert get_scale("small", {"iterations": 10}).iterations == 10
+    with pytest.raises(ValueError, match="did you mean 'iterations'"):
+        get_scale("small", {"iteration": 10})
+    # The docstring's arithmetic: all four Hopper-v5 settings x five algorithms fit ~4-5 hours on 2 cores.
+    spec = grid.GridSpec.from_yaml(pathlib.Path(grid.__file__).parent / "grids" / "hopper_small.yml")
+    tasks = grid.plan(spec)
+    hours = sum(task.estimate_s for task in tasks) / 2 / 3600
+    assert 3.5 < hours < 5.0, hours
+    assert estimate_seconds("train", small, "bcq") > estimate_seconds("train", small, "bc")
+
+
+def test_plan_stages_datasets_before_runs() -> None:
+    spec = grid.GridSpec.from_yaml(pathlib.Path(grid.__file__).parent / "grids" / "hopper_small.yml")
+    tasks = {task.path: task for task in grid.plan(spec)}
+    kinds_count: dict[str, int] = {}
+    for task in tasks.values():
+        kinds_count[task.kind] = kinds_count.get(task.kind, 0) + 1
+    # 2 seeds; 3 experts ranked once for imitation and noisy; 5 algorithms.
+    assert kinds_count == {
+        "fixed_data": 2, "expert": 3, "experts": 1, "imitation_data": 2, "noisy_data": 2, "concurrent": 10, "train": 30
+    }  # fmt: skip
+    run = tasks["runs/Hopper-v5/fixed/bcq/seed_1"]
+    assert run.deps == ["data/Hopper-v5/fixed/seed_1"] and run.params["zoo"]["n_timesteps"] == 25_000
+    assert tasks["data/Hopper-v5/noisy/seed_1"].params["rank"] == 1
+    assert tasks["data/Hopper-v5/experts/selected"].deps == [
+        f"data/Hopper-v5/experts/seed_{k}" for k in (1000, 1001, 1002)
+    ]
+    assert tasks["runs/Hopper-v5/concurrent/bcq/seed_0"].deps == []  # its behavioural DDPG runs inside it
+    assert sorted(tasks.values(), key=lambda task: task.priority)[0].kind in grid.DATA_KINDS
+
+
+def test_grid_spec_errors_name_the_problem() -> None:
+    with pytest.raises(grid.GridError, match="did you mean 'algorithms'"):
+        grid.GridSpec.from_dict({**TINY_GRID, "algorithm": ["bcq"]})
+    with pytest.raises(grid.GridError, match="not an offline algorithm"):
+        grid.GridSpec.from_dict({**TINY_GRID, "algorithms": ["ddpg"]})
+    with pytest.raises(grid.GridError, match="settings must be among"):
+        grid.GridSpec.from_dict({**TINY_GRID, "settings": ["batch1"]})
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# The scheduler, with stand-in task processes
+
+
+FAKE_TASK = """
+import json, pathlib, sys
+folder = pathlib.Path(sys.argv[1])
+mode = json.loads((folder / "task.json").read_text())["params"]["mode"]
+attempts = len(json.loads((folder / "attempts.json").read_text())["attempts"])
+(folder / "scratch.txt").write_text("partial output")
+if mode == "fail" or (mode == "flaky" and attempts < 2):
+    sys.exit(3)
+(folder / "dataset").mkdir(exist_ok=True)
+(folder / "dataset" / "provenance.json").write_text("{}")
+"""
+
+
+@pytest.fixture
+def fake_tasks(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(grid, "task_command", lambda folder: [sys.executable, "-c", FAKE_TASK, str(folder)])
+
+
+def _fake(path: str, mode: str, deps: tuple[str, ...] = ()) -> grid.Task:
+    return grid.Task(path, "random_data", {"mode": mode, "env_id": "Pendulum-v1", "seed": 0}, list(deps))
+
+
+def _local(workers: int = 2):
+    return lambda: grid.LocalBackend(workers)
+
+
+def test_scheduler_retries_crashes_and_resumes(tmp_path: pathlib.Path, fake_tasks: None) -> None:
+    tasks = [
+        _fake("a", "ok"),
+        _fake("b", "flaky"),
+        _fake("c", "fail"),
+        _fake("d", "ok", ("c",)),
+        _fake("e", "ok", ("a",)),
+    ]
+    report = grid.run_tasks(tasks, tmp_path, _local(), max_retries=1, log=lambda _: None)
+    assert sorted(report.completed) == ["a", "b", "e"]
+    assert list(report.failed) == ["c"] and report.blocked == ["d"]
+    assert json.loads((tmp_path / "b" / "done.json").read_text())["attempt"] == 2  # retried once, then finished
+    assert not (tmp_path / "c" / "done.json").exists() and (tmp_path / "c" / "scratch.txt").exists()
+    status = {item.task.path: item.state for item in grid.grid_status(tmp_path)}
+    assert status == {"a": "done", "b": "done", "c": "incomplete", "d": "pending", "e": "done"}
+
+    # Started again: finished tasks are skipped, the incomplete one is cleared and run again.
+    (tmp_path / "c" / "junk.bin").write_bytes(b"left by a crash")
+    done_before = (tmp_path / "a" / "done.json").stat().st_mtime_ns
+    tasks[2] = _fake("c", "ok")
+    report = grid.run_tasks(tasks, tmp_path, _local(), max_retries=0, log=lambda _: None)
+    assert sorted(report.skipped) == ["a", "b", "e"] and sorted(report.completed) == ["c", "d"]
+    assert (tmp_path / "a" / "done.json").stat().st_mtime_ns == done_before
+    assert not (tmp_path / "c" / "junk.bin").exists()
+    assert len(json.loads((tmp_path / "c" / "attempts.json").read_text())["attempts"]) == 3
+
+    tasks[0] = _fake("a", "other settings")
+    with pytest.raises(grid.GridError, match="other settings"):
+        grid.run_tasks(tasks, tmp_path, _local(), log=lambda _: None)
+
+
+def test_retry_keeps_checkpoints_of_the_same_settings_only(tmp_path: pathlib.Path) -> None:
+    task = grid.Task("f", "fixed_data", {"seed": 0, "steps": 10})
+    folder = tmp_path / "f"
+    for name in ("dataset.partial", "behavioral", "dataset"):
+        (folder / name).mkdir(parents=True)
+    grid.write_json(folder / "task.json", task.to_json())
+    grid.clear_folder(task, folder)
+    assert sorted(item.name for item in folder.iterdir()) == ["behavioral", "dataset.partial"]
+    grid.clear_folder(grid.Task("f", "fixed_data", {"seed": 0, "steps": 20}), folder)
+    assert list(folder.iterdir()) == []
+
+
+@pytest.mark.skipif(not pathlib.Path("/proc/self/status").exists(), reason="reads process states from Linux's /proc")
+def test_a_task_process_exits_when_its_parent_is_killed(tmp_path: pathlib.Path) -> None:
+    child = "from sb3_bcq.experiments.grid import _exit_with_parent; import time; _exit_with_parent(); time.sleep(60)"
+    parent = (
+        "import subprocess, sys, time; "
+        f"p = subprocess.Popen([sys.executable, '-c', {child!r}]); print(p.pid, flush=True); time.sleep(60)"
+    )
+    process = subprocess.Popen([sys.executable, "-c", parent], stdout=subprocess.PIPE, text=True)
+    pid = int(process.stdout.readline())
+    time.sleep(0.5)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        status = pathlib.Path(f"/proc/{pid}/status")
+        if not status.exists() or "State:\tZ" in status.read_text():
+            break
+        time.sleep(0.2)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        pytest.fail("the task process outlived its killed parent")
+
+
+# --------------------------------------------------------------------------------------------------------------------
+# A real two-run grid: local, Ray, figures, resuming
+
+
+@pytest.fixture(scope="module")
+def finished_grid(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
+    root = tmp_path_factory.mktemp("grid")
+    report = grid.run_grid(grid.GridSpec.from_dict(TINY_GRID), root, workers=2, log=lambda _: None)
+    assert report.ok, report.summary()
+    return root
+
+
+def test_two_run_grid_on_the_local_backend(finished_grid: pathlib.Path) -> None:
+    run = finished_grid / "runs/Pendulum-v1/random/bcq/seed_0"
+    done = json.loads((run / "done.json").read_text())
+    assert {"command", "wall_time_s", "commit", "config_hash", "zoo_command"} <= set(done)
+    assert done["zoo_command"][1:3] == ["-m", "sb3_bcq.train"] and done["wall_time_s"] > 0
+    evaluations = np.load(run / "evaluations.npz")
+    np.testing.assert_array_equal(evaluations["timesteps"], [100, 200])
+    assert evaluations["results"].shape == (2, 2)  # tiny: 2 episodes per evaluation
+    values = np.load(run / "values.npz")
+    np.testing.assert_array_equal(values["timesteps"], [50, 100, 150, 200])
+    np.testing.assert_array_equal(values["true_timesteps"], [100, 200])
+    assert str(values["true_kind"]) == protocol.RESTORED and np.all(values["true_replay_error"] < 1e-4)
+    assert list((run / "zoo" / "bcq").glob("Pendulum-v1_1/Pendulum-v1.zip"))  # rl_zoo3's own layout
+    assert (finished_grid / "runs/Pendulum-v1/random/offline_ddpg/seed_0/done.json").is_file()
+
+
+def test_plotting_a_finished_grid_writes_the_figures(finished_grid: pathlib.Path, tmp_path: pathlib.Path) -> None:
+    written = figures.plot_figure(finished_grid, "figure5", out=tmp_path)
+    assert sorted(path.name for path in written) == ["figure5.pdf", "figure5.png"]
+    assert (tmp_path / "figure5.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (tmp_path / "figure5.pdf").read_bytes()[:5] == b"%PDF-"
+    _, text = figures.write_table(finished_grid, "figure5", out=tmp_path / "table.md")
+    returns_table = text.split("Final value estimate")[0]
+    rows = {line.split("|")[1].strip(): line for line in returns_table.splitlines() if line.startswith("| ")}
+    assert "(1)" in rows["BCQ"] and "(1)" in rows["DDPG"] and "(1)" in rows["Behavioral (batch; concurrent: agent)"]
+
+    # A run without done.json is never read, whatever it holds.
+    copy = tmp_path / "copy"
+    shutil.copytree(finished_grid, copy)
+    (copy / "runs/Pendulum-v1/random/bcq/seed_0/done.json").unlink()
+    panel = figures.load_panel(copy, "Pendulum-v1", "random", ["bcq", "offline_ddpg"])
+    assert "bcq" not in panel.returns and len(panel.returns["offline_ddpg"]) == 1 and len(panel.batch_returns) == 1
+
+    assert cli(["figure5", "--scale", "tiny", "--env", "Pendulum-v1", "--out", str(finished_grid), "--plot-only"]) == 0
+    assert (finished_grid / "figures" / "figure5.png").is_file() and (finished_grid / "tables" / "figure5.md").is_file()
+
+
+def test_value_axes_turn_logarithmic_when_values_diverge() -> None:
+    assert figures.value_scale([np.array([300.0, 320.0, 310.0])]) == "linear"
+    assert figures.value_scale([np.array([300.0, 320.0]), np.array([1e3, 1e5, 1e8])]) == "log"
+    assert figures.value_scale([np.array([-5.0, -8.0, -3e4, -2e6])]) == "symlog"
+
+
+def test_resumed_grid_skips_finished_runs(finished_grid: pathlib.Path) -> None:
+    before = {path: path.stat().st_mtime_ns for path in finished_grid.glob("**/done.json")}
+    lines: list[str] = []
+    report = grid.run_grid(grid.GridSpec.from_dict(TINY_GRID), finished_grid, workers=2, log=lines.append)
+    assert len(report.skipped) == 3 and report.completed == [] and report.ok
+    assert "all 3 tasks finished before" in lines[0]
+    assert {path: path.stat().st_mtime_ns for path in finished_grid.glob("**/done.json")} == before
+
+
+@pytest.mark.expensive  # ~30 s: a Ray instance takes ~10 s to start and stop, then the two runs
+def test_two_run_grid_on_a_local_ray_instance(finished_grid: pathlib.Path, tmp_path: pathlib.Path) -> None:
+    ray = pytest.importorskip("ray", reason="ray is not installed: the Ray backend cannot be tested")
+    # The dataset is copied finished, so that Ray runs the two training runs (each asking for half the one CPU).
+    dataset = "data/Pendulum-v1/random/seed_0"
+    shutil.copytree(finished_grid / dataset, tmp_path / dataset)
+    spec = grid.GridSpec.from_dict({**TINY_GRID, "resources": {"num_cpus": 0.5}})
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        report = grid.run_grid(spec, tmp_path, backend="ray", log=lambda _: None)
+    finally:
+        ray.shutdown()
+    assert report.ok, report.summary()
+    assert report.skipped == [dataset] and len(report.completed) == 2
+    for algo in ("bcq", "offline_ddpg"):
+        run = tmp_path / f"runs/Pendulum-v1/random/{algo}/seed_0"
+        assert (run / "done.json").is_file() and np.load(run / "evaluations.npz")["timesteps"].tolist() == [100, 200]
