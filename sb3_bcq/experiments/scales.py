@@ -15,29 +15,27 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
     A stated reduction that fits all four Hopper-v5 settings (fixed, concurrent, imitation, robust imitation) x the
     five algorithms (BCQ, offline DDPG, discretized DQN, BC, VAE-BC) on a 2-core CPU in about four hours.
 
-    The arithmetic, with the rates measured on the project's 2-core machine while other work shared it (gradient
-    steps per second, one torch thread, 400-300 networks, batch 100; :data:`RATES`): BCQ 17, offline DDPG 40, DQN 87,
-    BC 126, VAE-BC 64, together 0.119 s per iteration for the five; the behavioural DDPG 170 env steps per second
-    (its own training included). With S seeds and I iterations:
+    The arithmetic, with the rates of :data:`RATES` (gradient steps per second, one torch thread, 400-300
+    networks, batch 100, measured on the project's 2-core machine): BCQ 22.7, offline DDPG 66.8, DQN 87, BC 296,
+    VAE-BC 64, together 0.0895 s per iteration for the five; the behavioural DDPG 65 env steps per second (its own
+    training included). With S seeds and I iterations:
 
-    - offline settings (fixed, imitation, noisy): 3 x S x I x 0.119 s;
-    - concurrent: each cell also runs its own behavioural DDPG, S x I x (0.119 + 5/170) = S x I x 0.148 s;
-    - data: fixed buffers S x T/170 s, experts K x T/170 s, imitation and noisy collection ~1 ms per transition;
+    - offline settings (fixed, imitation, noisy): 3 x S x I x 0.0895 s;
+    - concurrent: each cell also runs its own behavioural DDPG, S x I x (0.0895 + 5/65) = S x I x 0.166 s;
+    - data: fixed buffers S x T/65 s, experts K x T/65 s, imitation and noisy collection ~1 ms per transition;
     - protocol: BCQ's evaluation (~3 ms per step with its 100 candidates) and true values (~2.7 ms per env-step for
       the 100 lockstep rollouts) add roughly 15-25% to BCQ's runs; the other algorithms' are negligible.
 
-    The issue's example (T = 100k, I = 50k, S = 3) costs 3 x 3 x 50k x 0.119 + 3 x 50k x 0.148 = 53.6k + 22.2k s of
-    training, plus ~3k s of data and ~8k s of protocol: ~87k CPU-seconds, 12 hours on 2 cores. It does not fit.
+    The issue's example (T = 100k, I = 50k, S = 3) costs 3 x 3 x 50k x 0.0895 + 3 x 50k x 0.166 = 40.3k + 25.0k s
+    of training, plus ~9k s of data and ~8k s of protocol: ~82k CPU-seconds, 11 hours on 2 cores. It does not fit.
     The iterations are what BCQ needs most (in the paper it takes tens of thousands of iterations to reach the
     behavioural return on the fixed buffer), so seeds go first: ``small`` keeps **2 seeds**, buffers and experts of
-    **100k** transitions (T = 100k env steps for the behavioural and expert DDPGs, which are cheap), **25k
-    iterations** for every algorithm and setting (concurrent: 25k env steps), and 3 experts of which the best 2 are
-    kept (one per seed). Cost: training 3 x 2 x 25k x 0.119 = 17.8k s, concurrent 2 x 25k x 0.148 = 7.4k s, data
-    2 x 588 + 3 x 588 + 4 x 100 = 3.3k s, protocol ~4.7k s (BCQ's true values at 10k, 20k and 25k iterations, with
-    rollouts assumed 500 steps long, are most of it): about 33k CPU-seconds, **4.6 hours on 2 cores** with the
-    grid's two workers kept busy. :func:`estimate_seconds` gives the per-task numbers (the ``--dry-run`` and
-    ``status`` commands sum them); Appendix B's random study (:file:`grids/random_small.yml`, Figure 5) adds 1.5
-    hours.
+    **100k** transitions (T = 100k env steps for the behavioural and expert DDPGs), **25k iterations** for every
+    algorithm and setting (concurrent: 25k env steps), and 3 experts of which the best 2 are kept (one per seed).
+    Cost (:func:`estimate_seconds`, summed by ``--dry-run``): offline training with its protocol 16.9k s,
+    concurrent 9.5k s, data 8.1k s (fixed buffers 3.1k, experts 4.6k, collection 0.4k): about 34.5k CPU-seconds,
+    **4.8 hours on 2 cores** with the grid's two workers kept busy. Appendix B's random study
+    (:file:`grids/random_small.yml`, Figure 5) adds about 1.5 hours.
 
     25k iterations are 8% of the paper's 300k. In Figures 3-4 most of BCQ's and the baselines' separation appears
     within the first 50k iterations, so the shape of the comparison should show; the late divergence of DDPG's and
@@ -64,16 +62,18 @@ PAPER_TRUE_VALUE_PAIRS = 100
 PAPER_SEEDS = 5
 
 RATES: dict[str, float] = {
-    # Gradient steps per second (one torch thread, 400-300 networks, batch 100, 2 shared cores).
-    "bcq": 17.0,
-    "offline_ddpg": 40.0,
+    # Gradient steps per second, one torch thread, 400-300 networks, batch 100, Hopper-v5. bcq, offline_ddpg, bc:
+    # docs/benchmarks.md (quiet machine, commit c95739b); the others were measured while other work shared the cores.
+    "bcq": 22.7,
+    "offline_ddpg": 66.8,
     "offline_td3": 35.0,
     "offline_sac": 25.0,
     "dqn_discretized": 87.0,
-    "bc": 126.0,
+    "bc": 296.0,
     "vae_bc": 64.0,
-    # Behavioural DDPG: env steps per second, its own training included.
-    "behavioral": 170.0,
+    # Behavioural DDPG (Appendix D's, Hopper-v5): env steps per second, its own training included
+    # (benchmarks/bench_datasets.py, README's dataset timings).
+    "behavioral": 65.0,
     # Collecting a dataset with a fixed policy: transitions per second.
     "collect": 1_000.0,
 }
