@@ -17,7 +17,7 @@ from stable_baselines3.common.utils import polyak_update
 
 from sb3_bcq.bcq.policies import VAE, BCQPolicy, MlpPolicy, Perturbation, ValueNetwork
 from sb3_bcq.common.buffers import DatasetSource
-from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
+from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm, reject_online_arguments
 from sb3_bcq.common.utils import frozen
 from sb3_bcq.common.vae import vae_loss
 
@@ -112,22 +112,16 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
             policy,
             env,  # type: ignore[arg-type]
             learning_rate,
-            buffer_size=1,
-            learning_starts=0,
             batch_size=batch_size,
             tau=tau,
             gamma=gamma,
-            train_freq=1,
-            gradient_steps=1,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
             verbose=verbose,
             device=device,
             seed=seed,
-            sde_support=False,
-            supported_action_spaces=None,
-            support_multi_env=False,
+            **OFFLINE_BASE_ARGUMENTS,
         )
         if n_value_samples < 1:
             raise ValueError(f"n_value_samples must be positive, got {n_value_samples}")

@@ -38,6 +38,20 @@ SelfOffline = TypeVar("SelfOffline", bound="OfflineAlgorithm")
 _NO_ALLOCATION = object()
 
 
+# What an algorithm that never collects data tells SB3's OffPolicyAlgorithm constructor: no buffer of its own (the
+# dataset is attached instead), no warm-up, one gradient step per time step, no state-dependent exploration, and
+# one env (it is only evaluated in). Passed as ``super().__init__(..., **OFFLINE_BASE_ARGUMENTS)``.
+OFFLINE_BASE_ARGUMENTS: dict[str, Any] = {
+    "buffer_size": 1,
+    "learning_starts": 0,
+    "train_freq": 1,
+    "gradient_steps": 1,
+    "sde_support": False,
+    "supported_action_spaces": None,
+    "support_multi_env": False,
+}
+
+
 def reject_online_arguments(**arguments: Any) -> None:
     """
     Raise for arguments that only mean something when the algorithm collects its own data.

@@ -15,7 +15,7 @@ from stable_baselines3.common.utils import polyak_update
 
 from sb3_bcq.baselines.dqn_discretized.policies import DiscretizedDQNPolicy, MlpPolicy, QNetwork
 from sb3_bcq.common.buffers import DatasetSource
-from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
+from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm, reject_online_arguments
 
 
 class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
@@ -87,22 +87,16 @@ class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
             policy,
             env,  # type: ignore[arg-type]
             learning_rate,
-            buffer_size=1,
-            learning_starts=0,
             batch_size=batch_size,
             tau=tau,
             gamma=gamma,
-            train_freq=1,
-            gradient_steps=1,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
             verbose=verbose,
             device=device,
             seed=seed,
-            sde_support=False,
-            supported_action_spaces=None,
-            support_multi_env=False,
+            **OFFLINE_BASE_ARGUMENTS,
         )
         self._init_offline(env, replay_buffer, _init_setup_model)
 

@@ -15,7 +15,7 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from sb3_bcq.baselines.vae_bc.policies import MlpPolicy, VAEBCPolicy
 from sb3_bcq.bcq.policies import VAE
 from sb3_bcq.common.buffers import DatasetSource
-from sb3_bcq.common.offline import OfflineAlgorithm, reject_online_arguments
+from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm, reject_online_arguments
 from sb3_bcq.common.vae import vae_loss
 
 
@@ -81,20 +81,14 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
             policy,
             env,  # type: ignore[arg-type]
             learning_rate,
-            buffer_size=1,
-            learning_starts=0,
             batch_size=batch_size,
-            train_freq=1,
-            gradient_steps=1,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
             verbose=verbose,
             device=device,
             seed=seed,
-            sde_support=False,
-            supported_action_spaces=None,
-            support_multi_env=False,
+            **OFFLINE_BASE_ARGUMENTS,
         )
         if kl_weight is not None and kl_weight < 0:
             raise ValueError(f"kl_weight must be non-negative, got {kl_weight}")
