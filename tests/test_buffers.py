@@ -177,3 +177,12 @@ def test_growing_buffer_sync_appends_new_rows_only(pendulum_buffer):
     assert len(dataset) == 300
     reference = TensorDataset(growing, th.device("cpu"), th.Generator().manual_seed(0))
     assert th.equal(dataset.data, reference.data)
+
+
+def test_vec_normalize_env_refused(pendulum_buffer):
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    env = VecNormalize(DummyVecEnv([lambda: gym.make("Pendulum-v1")]))
+    model = BCQ("MlpPolicy", env, replay_buffer=pendulum_buffer, policy_kwargs=SMALL_NET)
+    with pytest.raises(ValueError, match="cannot apply VecNormalize statistics"):
+        model.learn(1)

@@ -48,14 +48,7 @@ class _DatasetSampler:
         self.dataset = dataset
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
-        if env is not None:
-            # SB3 would normalise the sampled observations and rewards with the env's running statistics; a fixed
-            # dataset is trained on as stored (Table 1: observations are not normalised), so refuse rather than
-            # train a policy on statistics it will not see when acting.
-            raise ValueError(
-                "offline training samples the dataset as stored and cannot apply VecNormalize statistics: "
-                "pass an env without VecNormalize"
-            )
+        del env  # a VecNormalize env was refused by _training_data before SB3's train() ran
         return self.dataset.sample(batch_size)
 
 

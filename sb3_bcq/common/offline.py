@@ -176,6 +176,14 @@ class OfflineAlgorithm:
 
     def _training_data(self, batch_size: int) -> TensorDataset:
         """The dataset as sampled tensors, re-synced if the buffer has grown since the last call."""
+        if getattr(self, "_vec_normalize_env", None) is not None:
+            # SB3 would normalise sampled observations and rewards with the env's running statistics; a fixed
+            # dataset is trained on as stored (Table 1: observations are not normalised), so refuse rather than
+            # train a policy on statistics it would not see when acting.
+            raise ValueError(
+                "offline training uses the dataset as stored and cannot apply VecNormalize statistics: pass an env "
+                "without VecNormalize"
+            )
         if self.replay_buffer is None:
             raise DatasetError(
                 "no dataset to train from: pass replay_buffer=... to the constructor or to load(), or call "
