@@ -15,6 +15,7 @@ from sb3_bcq.datasets.behavioral import (
 )
 from sb3_bcq.datasets.io import Dataset, convert, load_dataset, load_provenance, load_sim_states, write_dataset
 from sb3_bcq.datasets.kinds import (
+    ConcurrentObserver,
     available_learners,
     evaluate,
     load_expert,
@@ -30,6 +31,7 @@ from sb3_bcq.datasets.kinds import (
 from sb3_bcq.datasets.simstate import SimStateRecorder, SimStates, restore
 
 __all__ = [
+    "ConcurrentObserver",
     "Dataset",
     "GaussianNoise",
     "LateActionCritic",

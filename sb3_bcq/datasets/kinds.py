@@ -1058,6 +1058,19 @@ def available_learners() -> dict[str, type[BaseAlgorithm]]:
     return dict(LEARNERS)
 
 
+class ConcurrentObserver(BaseCallback):
+    """
+    A callback for :func:`run_concurrent` that needs the run's offline learners and simulator states (the
+    experiments' value estimates and true values): before training starts, ``run_concurrent`` sets
+    ``self.learners`` (name -> model, the learners training on the DDPG's growing buffer) and ``self.sim_states``
+    (the buffer's :class:`~sb3_bcq.datasets.simstate.SimStateBuffer`, or None when the env cannot be restored) on
+    every ``ConcurrentObserver`` among its ``callback``.
+    """
+
+    learners: dict[str, BaseAlgorithm]
+    sim_states: Any = None
+
+
 class _ConcurrentCallback(BaseCallback):
     """
     Batch 2: after each of the behavioural DDPG's rollouts, every offline learner takes as many gradient steps on
@@ -1246,7 +1259,11 @@ def run_concurrent(
     concurrent = _ConcurrentCallback(
         run, agents, eval_freq, n_eval_episodes, seed + EVAL_SEED_OFFSET, histories, partial / "live"
     )
-    run.learn([concurrent, *_as_callbacks(callback)], progress_bar)
+    extra_callbacks = _as_callbacks(callback)
+    for observer in extra_callbacks:
+        if isinstance(observer, ConcurrentObserver):
+            observer.learners, observer.sim_states = agents, run.states
+    run.learn([concurrent, *extra_callbacks], progress_bar)
 
     final = {name: {key: list(values) for key, values in history.items()} for name, history in histories.items()}
     dataset_provenance = {

@@ -39,11 +39,12 @@ from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_bcq.common.buffers import n_transitions
+from sb3_bcq.datasets.kinds import ConcurrentObserver
 from sb3_bcq.datasets.simstate import SimStates
 
 PAPER_EVAL_FREQ = 5_000  # Appendix C: "evaluations every 5000 time steps,
@@ -738,41 +739,7 @@ class BehavioralProtocolCallback(BaseCallback):
             self.eval_env.close()
 
 
-def _walk(callback: BaseCallback) -> list[BaseCallback]:
-    found = [callback]
-    if isinstance(callback, CallbackList):
-        for child in callback.callbacks:
-            found += _walk(child)
-    return found
-
-
-def concurrent_parts(callback: BaseCallback) -> tuple[dict[str, BaseAlgorithm], Any]:
-    """
-    The offline learners and the simulator-state buffer of a running :func:`sb3_bcq.datasets.kinds.run_concurrent`,
-    found among the callbacks it gives the behavioural DDPG's ``learn``. ``run_concurrent`` builds the learners
-    (and, on resume, loads them) inside itself and exposes no hook to reach them; this reads them from its
-    callbacks, the one place they are visible while it runs.
-
-    :param callback: the callback SB3 passes its ``learn`` locals with (``locals["callback"]``)
-    :return: the learners by name, and the ``SimStateBuffer`` (None when the env is not restorable)
-    """
-    from sb3_bcq.datasets import kinds
-
-    learners, states, found = None, None, False
-    for item in _walk(callback):
-        if isinstance(item, kinds._ConcurrentCallback):
-            learners = item.learners
-        if isinstance(item, kinds._BehavioralCallback):
-            states, found = item.run.states, True
-    if learners is None or not found:
-        raise RuntimeError(
-            "ConcurrentProtocolCallback must be passed as run_concurrent(..., callback=...): it found no concurrent "
-            "learners among the callbacks of the behavioural DDPG's learn()"
-        )
-    return learners, states
-
-
-class ConcurrentProtocolCallback(BaseCallback):
+class ConcurrentProtocolCallback(ConcurrentObserver):
     """
     Appendix C's value estimates and true values in the concurrent setting, for
     ``run_concurrent(..., callback=ConcurrentProtocolCallback(...))``: every ``value_freq`` env steps (one env step
@@ -813,11 +780,14 @@ class ConcurrentProtocolCallback(BaseCallback):
         self.learners: dict[str, BaseAlgorithm] = {}
         self.logs: dict[str, ValueLog] = {}
         self.estimators: dict[str, TrueValueEstimator] = {}
-        self.states: Any = None
         self.kind: str | None = None
 
     def _on_training_start(self) -> None:
-        self.learners, self.states = concurrent_parts(self.locals["callback"])
+        if not self.learners:
+            raise RuntimeError(
+                "ConcurrentProtocolCallback must be passed as run_concurrent(..., callback=...), which hands it the "
+                "learners"
+            )
         from sb3_bcq.datasets.simstate import describe
 
         probe = gym.make(self.env_id)
@@ -837,9 +807,9 @@ class ConcurrentProtocolCallback(BaseCallback):
                 self.estimators[name] = estimator
 
     def _states_now(self, rows: int) -> SimStates | None:
-        if self.states is None or self.kind is None:
+        if self.sim_states is None or self.kind is None:
             return None
-        return SimStates(self.kind, **self.states.extras(rows))
+        return SimStates(self.kind, **self.sim_states.extras(rows))
 
     def _on_step(self) -> bool:
         step = self.num_timesteps
@@ -881,7 +851,6 @@ __all__ = [
     "TrueValueEstimator",
     "ValueLog",
     "buffer_pairs",
-    "concurrent_parts",
     "q_estimate",
     "q_function",
     "rollout_returns",
