@@ -31,7 +31,12 @@ from stable_baselines3.td3.policies import MlpPolicy as TD3MlpPolicy
 from stable_baselines3.td3.policies import TD3Policy
 
 from sb3_bcq.common.buffers import DatasetSource, TensorDataset
-from sb3_bcq.common.offline import OfflineAlgorithm, check_offline_spaces, reject_online_arguments
+from sb3_bcq.common.offline import (
+    NO_COLLECTION_ARGUMENTS,
+    OfflineAlgorithm,
+    check_offline_spaces,
+    reject_online_arguments,
+)
 
 DEFAULT_NET_ARCH = [400, 300]  # Figure 6
 
@@ -201,13 +206,10 @@ class OfflineDDPG(OfflineOffPolicyAlgorithm, DDPG):
             policy=policy,
             env=env,  # type: ignore[arg-type]
             learning_rate=learning_rate,
-            buffer_size=1,
-            learning_starts=0,
             batch_size=batch_size,
             tau=tau,
             gamma=gamma,
-            train_freq=1,
-            gradient_steps=1,
+            **NO_COLLECTION_ARGUMENTS,
             policy_kwargs=dict(policy_kwargs or {}),  # DDPG adds n_critics=1 to it: leave the caller's dict alone
             tensorboard_log=tensorboard_log,
             verbose=verbose,
@@ -266,13 +268,10 @@ class OfflineTD3(OfflineOffPolicyAlgorithm, TD3):
             policy=policy,
             env=env,  # type: ignore[arg-type]
             learning_rate=learning_rate,
-            buffer_size=1,
-            learning_starts=0,
             batch_size=batch_size,
             tau=tau,
             gamma=gamma,
-            train_freq=1,
-            gradient_steps=1,
+            **NO_COLLECTION_ARGUMENTS,
             policy_delay=policy_delay,
             target_policy_noise=target_policy_noise,
             target_noise_clip=target_noise_clip,
@@ -337,13 +336,10 @@ class OfflineSAC(OfflineOffPolicyAlgorithm, SAC):
             policy=policy,
             env=env,  # type: ignore[arg-type]
             learning_rate=learning_rate,
-            buffer_size=1,
-            learning_starts=0,
             batch_size=batch_size,
             tau=tau,
             gamma=gamma,
-            train_freq=1,
-            gradient_steps=1,
+            **NO_COLLECTION_ARGUMENTS,
             ent_coef=ent_coef,
             target_update_interval=target_update_interval,
             target_entropy=target_entropy,

@@ -38,14 +38,16 @@ SelfOffline = TypeVar("SelfOffline", bound="OfflineAlgorithm")
 _NO_ALLOCATION = object()
 
 
-# What an algorithm that never collects data tells SB3's OffPolicyAlgorithm constructor: no buffer of its own (the
-# dataset is attached instead), no warm-up, one gradient step per time step, no state-dependent exploration, and
-# one env (it is only evaluated in). Passed as ``super().__init__(..., **OFFLINE_BASE_ARGUMENTS)``.
+# What an algorithm that never collects data tells an SB3 off-policy constructor (OffPolicyAlgorithm, DDPG, TD3,
+# SAC all take these): no buffer of its own (the dataset is attached instead), no warm-up, one gradient step per
+# time step.
+NO_COLLECTION_ARGUMENTS: dict[str, Any] = {"buffer_size": 1, "learning_starts": 0, "train_freq": 1, "gradient_steps": 1}
+
+# What our own algorithms add when they call OffPolicyAlgorithm directly: no state-dependent exploration, any
+# action space accepted there (checked by _init_offline with a clearer error), and one env (it is only evaluated
+# in). Passed as ``super().__init__(..., **OFFLINE_BASE_ARGUMENTS)``.
 OFFLINE_BASE_ARGUMENTS: dict[str, Any] = {
-    "buffer_size": 1,
-    "learning_starts": 0,
-    "train_freq": 1,
-    "gradient_steps": 1,
+    **NO_COLLECTION_ARGUMENTS,
     "sde_support": False,
     "supported_action_spaces": None,
     "support_multi_env": False,
