@@ -30,7 +30,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-CONFIGS = ("bcq", "bcq_later", "author", "offline_ddpg", "bc")
+CONFIGS = ("bcq", "bcq_later", "bcq_graph", "bcq_later_graph", "author", "offline_ddpg", "bc")
+# A captured CUDA graph hides its matrix products from the profiler: its floor is its eager twin's (the same math).
+FLOOR_OF = {"bcq_graph": "bcq", "bcq_later_graph": "bcq_later"}
 
 
 def make_dataset(path: Path, size: int, env_id: str = "Hopper-v5", seed: int = 0) -> None:
@@ -88,7 +90,13 @@ def author_trainer(dataset: Path, author_code: Path, device: str) -> Callable[[i
     return lambda steps: agent.train(replay, iterations=steps, batch_size=100)
 
 
-def trainer(config: str, dataset: Path, device: str, author_code: Path | None) -> Callable[[int], None]:
+def trainer(
+    config: str, dataset: Path, device: str, author_code: Path | None, learn: bool = False
+) -> Callable[[int], None]:
+    """
+    A function that trains ``config`` for a number of gradient steps: ``train(gradient_steps)``, or with ``learn``
+    the user's ``learn()`` loop (one ``train(1)`` per step, callbacks and progress bookkeeping included).
+    """
     from sb3_bcq import BC, BCQ, OfflineDDPG
 
     if config == "offline_ddpg":
@@ -99,12 +107,20 @@ def trainer(config: str, dataset: Path, device: str, author_code: Path | None) -
         model = BCQ("MlpPolicy", None, replay_buffer=dataset, device=device, seed=0)
     elif config == "bcq_later":
         model = BCQ("MlpPolicy", None, replay_buffer=dataset, device=device, seed=0, variant="clipped_double_q")
+    elif config == "bcq_graph":
+        model = BCQ("MlpPolicy", None, replay_buffer=dataset, device=device, seed=0, cuda_graph=True)
+    elif config == "bcq_later_graph":
+        model = BCQ(
+            "MlpPolicy", None, replay_buffer=dataset, device=device, seed=0, variant="clipped_double_q", cuda_graph=True
+        )
     elif config == "author":
         if author_code is None:
             raise ValueError("the 'author' configuration needs --author-code")
         return author_trainer(dataset, author_code, device)
     else:
         raise ValueError(f"unknown configuration {config!r}; known: {CONFIGS}")
+    if learn:
+        return lambda steps: model.learn(steps, reset_num_timesteps=False, log_interval=1000)
     return lambda steps: model.train(gradient_steps=steps, batch_size=100)
 
 
@@ -156,7 +172,8 @@ def worker(args: argparse.Namespace) -> None:
     th.set_num_threads(args.threads)
     if args.flush_denormal:
         th.set_flush_denormal(True)
-    train = trainer(args.config, Path(args.dataset), args.device, Path(args.author_code) if args.author_code else None)
+    author_code = Path(args.author_code) if args.author_code else None
+    train = trainer(args.config, Path(args.dataset), args.device, author_code, learn=args.learn)
     sync = th.cuda.synchronize if args.device.startswith("cuda") else (lambda: None)
     train(args.warmup)
     sync()
@@ -167,12 +184,16 @@ def worker(args: argparse.Namespace) -> None:
         train(chunk)
         sync()
         rates.append(chunk / (time.perf_counter() - start))
+    if args.config in FLOOR_OF:
+        train = trainer(FLOOR_OF[args.config], Path(args.dataset), args.device, author_code)
+        train(2)
     floor = matmul_floor(train, args.device, repeats=max(args.steps // 4, 10))
     result = {
         "config": args.config,
         "threads": args.threads,
         "device": args.device,
         "flush_denormal": args.flush_denormal,
+        "loop": "learn" if args.learn else "train",
         "steps_per_s": len(rates) / sum(1 / r for r in rates),
         "chunk_rates": [round(r, 1) for r in rates],
         "floor_steps_per_s": 1 / floor,
@@ -208,16 +229,18 @@ def commit() -> str:
 def table(rows: list[dict]) -> list[str]:
     lines = [
         "| configuration | device | threads | flush denormal | steps/s | per chunk | floor steps/s | time / floor "
-        "| peak RSS (MB) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| peak RSS (MB) | peak CUDA (MB) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         chunks = " ".join(f"{c:.0f}" for c in r["chunk_rates"])
         ratio = r["floor_steps_per_s"] / r["steps_per_s"]
+        name = r["config"] + (" via learn()" if r.get("loop") == "learn" else "")
+        cuda = f"{r['peak_cuda_mb']:.0f}" if "peak_cuda_mb" in r else "–"
         lines.append(
-            f"| {r['config']} | {r['device']} | {r['threads']} | {'yes' if r['flush_denormal'] else 'no'} "
+            f"| {name} | {r['device']} | {r['threads']} | {'yes' if r['flush_denormal'] else 'no'} "
             f"| {r['steps_per_s']:.1f} | {chunks} | {r['floor_steps_per_s']:.1f} | {ratio:.2f} "
-            f"| {r['peak_rss_mb']:.0f} |"
+            f"| {r['peak_rss_mb']:.0f} | {cuda} |"
         )
     return lines
 
@@ -232,6 +255,7 @@ def main() -> None:
     parser.add_argument("--chunks", type=int, default=3, help="timed in this many chunks (shows slow-downs)")
     parser.add_argument("--warmup", type=int, default=30, help="untimed gradient steps first")
     parser.add_argument("--flush-denormal", action="store_true", help="torch.set_flush_denormal(True)")
+    parser.add_argument("--learn", action="store_true", help="time learn() (per-step loop) instead of train(n)")
     parser.add_argument("--author-code", default=None, help="folder with the author's BCQ.py and utils.py")
     parser.add_argument("--cache", default="benchmarks/.cache", help="folder for the generated dataset")
     parser.add_argument("--output", default=None, help="markdown file to append the results to")
@@ -274,6 +298,8 @@ def main() -> None:
                 ]
                 if args.flush_denormal:
                     command.append("--flush-denormal")
+                if args.learn:
+                    command.append("--learn")
                 if args.author_code:
                     command += ["--author-code", args.author_code]
                 result = json.loads(subprocess.check_output(command, text=True).strip().splitlines()[-1])

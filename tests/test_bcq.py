@@ -394,3 +394,106 @@ def test_fast_path_matches_plain_path(pendulum_buffer, variant):
         assert th.allclose(a, b, rtol=1e-4, atol=1e-6), name
     for key in ("train/critic_loss", "train/actor_loss", "train/vae_loss"):
         assert fast.logger.name_to_value[key] == pytest.approx(plain.logger.name_to_value[key], rel=1e-4)
+
+
+# --- Deferred non-finite checks and CUDA graphs (the GPU path) -----------------------------------------------------
+
+
+def _optimizer_states(model):
+    return [opt.state_dict()["state"] for opt in model._optimizers]
+
+
+@pytest.mark.parametrize("variant", ["value", "clipped_double_q"])
+def test_deferred_checks_change_nothing(pendulum_buffer, tmp_path, variant):
+    """The device-side check (the GPU default) trains the same model and logs the same losses as the host check."""
+    models = [make_model(pendulum_buffer, variant=variant, policy_kwargs=DOUBLE_Q_NET) for _ in range(2)]
+    assert models[0]._guard is None  # on a CPU the check is immediate
+    models[1]._use_deferred_checks(models[1]._optimizers)
+    for model, name in zip(models, ("immediate", "deferred"), strict=True):
+        model.set_logger(configure(str(tmp_path / name), ["csv"]))
+        th.manual_seed(11)  # the same latent draws for both (the sampler has its own seeded generator)
+        model.learn(12, log_interval=5)
+    assert models[1]._pending_losses == []  # read at the last dump and at the end of learn()
+    a, b = _params(models[0]), _params(models[1])
+    assert all(th.allclose(a[k], b[k], atol=1e-6) for k in a)
+    logs = [(tmp_path / name / "progress.csv").read_text().splitlines() for name in ("immediate", "deferred")]
+    assert len(logs[0]) == len(logs[1]) == 3  # header and two dumps
+    header = logs[0][0].split(",")
+    for row_a, row_b in zip(logs[0][1:], logs[1][1:], strict=True):
+        for key, x, y in zip(header, row_a.split(","), row_b.split(","), strict=True):
+            if key.startswith("train/"):
+                assert float(x) == pytest.approx(float(y), rel=1e-5, abs=1e-7), key
+
+
+def test_deferred_check_stops_at_the_same_model(pendulum_buffer):
+    """A non-finite loss found late leaves exactly the model the immediate check stops at: nothing after it applied."""
+    immediate, deferred = make_model(pendulum_buffer), make_model(pendulum_buffer)
+    deferred._use_deferred_checks(deferred._optimizers)
+    for model in (immediate, deferred):
+        th.manual_seed(11)
+        model.learn(4)  # targets and networks apart, so that a target update after the failure would show
+        data = model._dataset
+        data.data[:, 2 * data.obs_dim + data.action_dim] = 3e38  # finite rewards, but the critic's error is not
+        with pytest.raises(FloatingPointError, match=r"critic_loss became non-finite .* at gradient step 5"):
+            model.learn(6, reset_num_timesteps=False)
+    # The VAE's fifth step applied, nothing after it (a guarded target update rounds apart from SB3's).
+    a, b = _params(immediate), _params(deferred)
+    assert all(th.allclose(a[k], b[k], rtol=1e-5, atol=1e-7) for k in a)
+    for state_a, state_b in zip(_optimizer_states(immediate), _optimizer_states(deferred), strict=True):
+        for key in state_a:
+            assert all(th.allclose(state_a[key][k], state_b[key][k], rtol=1e-5, atol=1e-7) for k in state_a[key])
+    assert deferred._guard.item() == 0.0  # reset: a later learn() starts from this finite model
+
+
+def test_deferred_checks_need_fused_optimizers(pendulum_buffer):
+    model = make_model(pendulum_buffer, policy_kwargs={**SMALL_NET, "optimizer_kwargs": {}})
+    with pytest.raises(ValueError, match="fused"):
+        model._use_deferred_checks(model._optimizers)
+
+
+def test_cuda_graph_needs_cuda(pendulum_buffer):
+    if th.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    with pytest.raises(ValueError, match="cuda_graph=True needs a CUDA device"):
+        make_model(pendulum_buffer, cuda_graph=True, device="cpu")
+
+
+needs_cuda = pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")
+
+
+@needs_cuda
+@pytest.mark.parametrize("variant", ["value", "clipped_double_q"])
+def test_cuda_graph_trains_like_the_eager_step(pendulum_buffer, variant):
+    """Captured and eager steps draw the same mini-batches; their losses follow the same course."""
+    graph = make_model(pendulum_buffer, variant=variant, policy_kwargs=DOUBLE_Q_NET, device="cuda", cuda_graph=True)
+    eager = make_model(pendulum_buffer, variant=variant, policy_kwargs=DOUBLE_Q_NET, device="cuda")
+    assert eager._guard is not None  # CUDA checks on the device by default
+    eager.policy.load_state_dict(graph.policy.state_dict())
+    for model in (graph, eager):
+        model.learn(300)
+    assert graph._captured is not None and graph._captured.graph is not None
+    for key in ("train/critic_loss", "train/vae_loss", "train/actor_loss"):
+        assert np.isfinite(graph.logger.name_to_value[key])
+        assert graph.logger.name_to_value[key] == pytest.approx(eager.logger.name_to_value[key], rel=0.5, abs=0.05)
+    assert all(th.isfinite(p).all() for p in graph.policy.parameters())
+
+
+@needs_cuda
+def test_cuda_graph_refuses_a_non_finite_loss(pendulum_buffer):
+    pendulum_buffer.rewards[:] = 3e38
+    model = make_model(pendulum_buffer, device="cuda", cuda_graph=True)
+    with pytest.raises(FloatingPointError, match=r"critic_loss became non-finite .* at gradient step 1"):
+        model.learn(8)  # past the warm-up steps, into the captured ones
+    assert all(th.isfinite(p).all() for p in model.critic.parameters())
+
+
+@needs_cuda
+def test_cuda_graph_dropped_when_the_buffer_grows(pendulum_buffer):
+    buffer = ReplayBuffer(2000, pendulum_buffer.observation_space, pendulum_buffer.action_space)
+    copy_rows(pendulum_buffer, buffer, range(500))
+    model = make_model(buffer, device="cuda", cuda_graph=True)
+    model.train(gradient_steps=6, batch_size=32)
+    copy_rows(pendulum_buffer, buffer, range(500, 1000))
+    with pytest.warns(UserWarning, match="without the graph"):
+        model.train(gradient_steps=2, batch_size=32)
+    assert not model.cuda_graph

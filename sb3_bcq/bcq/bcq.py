@@ -5,6 +5,8 @@ learning fails"). Original implementation: https://github.com/sfujim/BCQ (its la
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Callable
 from typing import Any, ClassVar, Literal
 
 import torch as th
@@ -13,10 +15,10 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
-from stable_baselines3.common.utils import polyak_update
 
 from sb3_bcq.bcq.policies import VAE, BCQPolicy, MlpPolicy, Perturbation, ValueNetwork
-from sb3_bcq.common.buffers import DatasetSource
+from sb3_bcq.common.buffers import DatasetSource, TensorDataset
+from sb3_bcq.common.graphs import CapturedStep
 from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm, reject_online_arguments
 from sb3_bcq.common.utils import frozen
 from sb3_bcq.common.vae import vae_loss
@@ -58,6 +60,9 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
     :param variant: ``"value"`` (Algorithm 1: critic, value network and its target; the default) or
         ``"clipped_double_q"`` (the later variant described above)
     :param min_q_weight: λ of the later variant's target, the weight of the minimum over the two critics (0.75)
+    :param cuda_graph: on a CUDA device, capture one iteration as a CUDA graph and replay it (fused Adam and a
+        constant learning rate needed; see :mod:`sb3_bcq.common.graphs`). Off by default. On CUDA, losses are
+        checked for finiteness on the device either way, and read when the logger dumps.
     :param learning_starts: rejected; only online algorithms wait before learning
     :param train_freq: rejected; offline, every time step is a gradient step
     :param action_noise: rejected; BCQ never explores
@@ -96,6 +101,7 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         value_states: Literal["current", "next"] = "current",
         variant: Literal["value", "clipped_double_q"] = "value",
         min_q_weight: float = 0.75,
+        cuda_graph: bool = False,
         learning_starts: int | None = None,
         train_freq: int | tuple[int, str] | None = None,
         action_noise: ActionNoise | None = None,
@@ -137,6 +143,10 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         self.n_value_samples = n_value_samples
         self.kl_weight = kl_weight
         self.value_states = value_states
+        if cuda_graph and self.device.type != "cuda":
+            raise ValueError(f"cuda_graph=True needs a CUDA device, got {self.device}")
+        self.cuda_graph = cuda_graph
+        self._captured: CapturedStep | None = None
         self._init_offline(env, replay_buffer, _init_setup_model)
 
     def _setup_model(self) -> None:
@@ -144,6 +154,18 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         self._create_aliases()
         if self.kl_weight is None:
             self.kl_weight = 1.0 / self.policy.latent_dim
+        self._captured = None
+        fused = all(opt.defaults.get("fused") for opt in self._optimizers)
+        if self.cuda_graph and self.device.type != "cuda":
+            warnings.warn(f"BCQ was saved with cuda_graph=True; on {self.device} it trains without it", stacklevel=2)
+            self.cuda_graph = False
+        if self.cuda_graph:
+            if not fused:
+                raise ValueError("cuda_graph=True needs fused Adam (the default optimizer_kwargs)")
+            if len({self.lr_schedule(progress) for progress in (1.0, 0.5, 0.0)}) > 1:
+                raise ValueError("cuda_graph=True needs a constant learning rate: a captured step cannot change it")
+        # On a GPU every host read of a loss waits for the device; the check moves to the device when it can.
+        self._use_deferred_checks(self._optimizers if self.device.type == "cuda" and fused else None)
 
     def _create_aliases(self) -> None:
         self.vae = self.policy.vae
@@ -230,16 +252,63 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
     def update_target(self) -> None:
         """Algorithm 1's last line: ψ' ← τ ψ + (1 - τ) ψ' (the later variant: θ'_j and φ' likewise)."""
         if self.variant == "value":
-            polyak_update(self.value.parameters(), self.value_target.parameters(), self.tau)
+            self._polyak(self.value.parameters(), self.value_target.parameters(), self.tau)
         else:
-            polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-            polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+            self._polyak(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+            self._polyak(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+
+    @property
+    def _loss_names(self) -> list[str]:
+        names = ["vae_loss", "reconstruction_loss", "kl_loss", "critic_loss", "q_mean", "actor_loss"]
+        return names + (["value_loss"] if self.variant == "value" else [])
+
+    def _train_step(self, data: ReplayBufferSamples) -> th.Tensor:
+        """
+        One iteration of Algorithm 1 on a mini-batch, in the algorithm's order: VAE, critic, perturbation model,
+        value network, target value network (the later variant: no value network; its targets are the critics'
+        and the perturbation model's).
+
+        :param data: the mini-batch
+        :return: the iteration's losses, in the order of ``_loss_names``
+        """
+        vae_loss, reconstruction_loss, kl = self.vae_loss(data.observations, data.actions)
+        self._optimize("vae_loss", self.vae.optimizer, vae_loss)
+
+        critic_loss, q = self.critic_loss(data)
+        self._optimize("critic_loss", self.critic.optimizer, critic_loss)
+
+        actor_loss = self.perturbation_loss(data.observations)
+        self._optimize("actor_loss", self.actor.optimizer, actor_loss)
+
+        step_losses = [vae_loss, reconstruction_loss, kl, critic_loss, q.mean(), actor_loss]
+        if self.variant == "value":
+            value_states = data.observations if self.value_states == "current" else data.next_observations
+            value_loss = self.value_loss(value_states)
+            self._optimize("value_loss", self.value.optimizer, value_loss)
+            step_losses.append(value_loss)
+
+        self.update_target()
+        return th.stack(step_losses).detach()
+
+    def _step_runner(self, dataset: TensorDataset, batch_size: int) -> Callable[[], th.Tensor]:
+        """What runs one iteration: the captured CUDA graph when ``cuda_graph`` is on, else the eager step."""
+        if self.cuda_graph:
+            if self._captured is not None and not self._captured.matches(dataset, batch_size):
+                warnings.warn(
+                    "BCQ cuda_graph: the dataset's storage or the batch size changed after capture (a growing "
+                    "buffer?); training continues without the graph",
+                    stacklevel=3,
+                )
+                self.cuda_graph = False
+            elif self._captured is None:
+                self._captured = CapturedStep(self._train_step, dataset, batch_size, self._optimizers)
+            if self.cuda_graph:
+                return self._captured  # type: ignore[return-value]
+        return lambda: self._train_step(dataset.sample(batch_size))
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         """
-        Run ``gradient_steps`` iterations of Algorithm 1 on mini-batches of the dataset, in the algorithm's order:
-        VAE, critic, perturbation model, value network, target value network (the later variant: no value
-        network; its targets are the critics' and the perturbation model's).
+        Run ``gradient_steps`` iterations of Algorithm 1 (:meth:`_train_step`) on mini-batches of the dataset.
 
         :param gradient_steps: number of iterations
         :param batch_size: mini-batch size N
@@ -247,40 +316,16 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         self._ensure_logger()
         self.policy.set_training_mode(True)
         self._update_learning_rate(self._optimizers)
-        dataset = self._training_data(batch_size)
-        losses: dict[str, list[th.Tensor]] = {
-            name: [] for name in ("vae_loss", "reconstruction_loss", "kl_loss", "critic_loss", "q_mean")
-        }
-        losses["actor_loss"] = []
-        if self.variant == "value":
-            losses["value_loss"] = []
+        step = self._step_runner(self._training_data(batch_size), batch_size)
+        losses = []
         for _ in range(gradient_steps):
-            data = dataset.sample(batch_size)
-
-            vae_loss, reconstruction_loss, kl = self.vae_loss(data.observations, data.actions)
-            self._optimize("vae_loss", self.vae.optimizer, vae_loss)
-
-            critic_loss, q = self.critic_loss(data)
-            self._optimize("critic_loss", self.critic.optimizer, critic_loss)
-
-            actor_loss = self.perturbation_loss(data.observations)
-            self._optimize("actor_loss", self.actor.optimizer, actor_loss)
-
-            step_losses = [vae_loss, reconstruction_loss, kl, critic_loss, q.mean(), actor_loss]
-            if self.variant == "value":
-                value_states = data.observations if self.value_states == "current" else data.next_observations
-                value_loss = self.value_loss(value_states)
-                self._optimize("value_loss", self.value.optimizer, value_loss)
-                step_losses.append(value_loss)
-
-            self.update_target()
+            losses.append(step())
             self._n_updates += 1
-            for values, value in zip(losses.values(), step_losses, strict=True):
-                values.append(value.detach())
-        self._record_losses(losses)
+        if losses:
+            self._record_loss_rows(self._loss_names, th.stack(losses, dim=1))
 
     def _excluded_save_params(self) -> list[str]:
-        networks = ["vae", "actor", "critic", "value", "value_target", "actor_target", "critic_target"]
+        networks = ["vae", "actor", "critic", "value", "value_target", "actor_target", "critic_target", "_captured"]
         return [*super()._excluded_save_params(), *networks]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -235,12 +235,30 @@ class TensorDataset:
         :param batch_size: number of transitions
         :return: SB3's ``ReplayBufferSamples`` (rewards and dones of shape (batch_size, 1))
         """
+        return self.gather(self.draw(batch_size))
+
+    def draw(self, batch_size: int, out: th.Tensor | None = None) -> th.Tensor:
+        """
+        Draw mini-batch indices uniformly with replacement, from the sampler's generator.
+
+        :param batch_size: number of transitions
+        :param out: a (batch_size,) int64 tensor on the device to write them into (a captured step's static input)
+        :return: the indices
+        """
         if len(self) == 0:
             raise DatasetError("the dataset is empty: it holds no transitions")
-        index = th.randint(0, len(self), (batch_size,), device=self.device, generator=self.generator)
-        batch = self.data[index]
+        return th.randint(0, len(self), (batch_size,), device=self.device, generator=self.generator, out=out)
+
+    def gather(self, index: th.Tensor) -> ReplayBufferSamples:
+        """
+        The transitions at ``index``.
+
+        :param index: (batch_size,) int64 row indices on the device
+        :return: SB3's ``ReplayBufferSamples`` (rewards and dones of shape (batch_size, 1))
+        """
+        batch_size = index.shape[0]
         obs, actions, next_obs, rewards, dones = th.split(
-            batch, [self.obs_dim, self.action_dim, self.obs_dim, 1, 1], dim=1
+            self.data[index], [self.obs_dim, self.action_dim, self.obs_dim, 1, 1], dim=1
         )
         return ReplayBufferSamples(
             observations=obs.view(batch_size, *self.obs_shape),

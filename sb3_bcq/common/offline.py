@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import time
 from collections import deque
+from collections.abc import Iterable
 from typing import Any, TypeVar
 
 import numpy as np
@@ -20,6 +21,7 @@ from gymnasium import spaces
 from stable_baselines3.common import utils
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.utils import polyak_update
 
 from sb3_bcq.common.buffers import (
     DatasetError,
@@ -36,6 +38,10 @@ SelfOffline = TypeVar("SelfOffline", bound="OfflineAlgorithm")
 # Stands in for the replay buffer while SB3's OffPolicyAlgorithm._setup_model runs: that method allocates
 # ``buffer_size`` rows whenever it finds no buffer, which a model loaded for acting must not pay for.
 _NO_ALLOCATION = object()
+
+# Deferred checks read the recorded losses at least this often (gradient steps), so that a run logging rarely
+# neither holds many losses on the device nor trains long past a non-finite one.
+_MAX_PENDING_STEPS = 1000
 
 
 # What an algorithm that never collects data tells an SB3 off-policy constructor (OffPolicyAlgorithm, DDPG, TD3,
@@ -108,8 +114,13 @@ class OfflineAlgorithm:
     dataset_path: str | None = None
     _dataset: TensorDataset | None = None
     _dataset_generator: th.Generator | None = None
+    # Deferred non-finite checks (see _use_deferred_checks): the device flag and the losses not yet read.
+    _guard: th.Tensor | None = None
+    _pending_losses: list[tuple[list[str], th.Tensor]]
+    _deferred_optimizers: tuple[th.optim.Optimizer, ...] | list[th.optim.Optimizer] = ()
 
     def _setup_model(self) -> None:
+        self._pending_losses = []
         source = self.replay_buffer
         self.replay_buffer = _NO_ALLOCATION
         super()._setup_model()  # type: ignore[misc]
@@ -214,11 +225,21 @@ class OfflineAlgorithm:
         One gradient step on ``loss``, refused when the loss is not finite, so that the parameters stay as they
         were (the last finite model) and the error names the loss and the gradient step.
 
+        With deferred checks (:meth:`_use_deferred_checks`) the refusal happens on the device instead: a non-finite
+        loss trips a flag that the fused optimizers read as ``found_inf`` (as they do for a gradient scaler), so this
+        and every later step skip their update without the host waiting for the device; the error is raised when
+        the recorded losses are next read (:meth:`_flush_losses`).
+
         :param name: the loss's name in errors (its logger key)
         :param optimizer: the optimizer of the parameters the loss trains
         :param loss: a 0-d tensor
         """
-        if not th.isfinite(loss):
+        if self._guard is not None:
+            # Sticky: once one loss of a chunk is non-finite, nothing after it is applied, so the model stays at
+            # the state the immediate check would have stopped at.
+            th.maximum(self._guard, (~th.isfinite(loss)).to(self._guard.dtype), out=self._guard)
+            optimizer.found_inf = self._guard  # type: ignore[attr-defined]
+        elif not th.isfinite(loss):
             raise FloatingPointError(
                 f"{type(self).__name__}: {name} became non-finite ({loss.item()}) at gradient step "
                 f"{self._n_updates + 1}; training stopped before applying it. Lower the learning rate or check the "
@@ -228,20 +249,79 @@ class OfflineAlgorithm:
         loss.backward()
         optimizer.step()
 
+    def _polyak(self, params: Iterable[th.Tensor], targets: Iterable[th.Tensor], tau: float) -> None:
+        """
+        The soft target update θ' ← τ θ + (1 - τ) θ' (SB3's ``polyak_update``), held still while the deferred
+        non-finite flag is tripped, since the networks it follows are then held still too.
+
+        :param params: the trained parameters (and buffers)
+        :param targets: their target copies
+        :param tau: the update rate τ
+        """
+        if self._guard is None:
+            polyak_update(params, targets, tau)
+            return
+        weight = tau * (1.0 - self._guard)
+        with th.no_grad():
+            for param, target in zip(params, targets, strict=True):
+                target.lerp_(param, weight)
+
+    def _use_deferred_checks(self, optimizers: list[th.optim.Optimizer] | None) -> None:
+        """
+        Check losses for finiteness on the device, and read them on the host only when the logger dumps or
+        ``learn()`` ends, rather than once per loss and per ``train()`` call: on a GPU every host read waits for
+        the device. Needs fused optimizers (the ones that honour ``found_inf``); the model stays the same as with
+        immediate checks, which is what a CPU run uses by default.
+
+        :param optimizers: every optimizer that ``_optimize`` steps (deferred checks), or None (immediate checks)
+        """
+        self._flush_losses()
+        self._guard = None
+        for optimizer in self._deferred_optimizers:
+            optimizer.__dict__.pop("found_inf", None)
+        self._deferred_optimizers = list(optimizers or [])
+        if optimizers is None:
+            return
+        not_fused = [type(opt).__name__ for opt in optimizers if not opt.defaults.get("fused")]
+        if not_fused:
+            raise ValueError(f"deferred non-finite checks need fused optimizers, got {', '.join(not_fused)}")
+        self._guard = th.zeros((), device=self.device)
+
     def _record_losses(self, losses: dict[str, list[th.Tensor]]) -> None:
         """
-        Check every recorded loss for finiteness and log their means under ``train/<name>``.
-
-        One host transfer per call; a non-finite value stops training with an error naming the loss and the step.
+        Log the means of this ``train()`` call's losses under ``train/<name>`` once they are checked for
+        finiteness; a non-finite value stops training with an error naming the loss and the step. With immediate
+        checks that is one host transfer per call; deferred checks keep them on the device until
+        :meth:`_flush_losses`.
 
         :param losses: name -> one 0-d tensor per gradient step of this call
         """
         names = list(losses)
-        if not names or not losses[names[0]]:
+        if names and losses[names[0]]:
+            self._record_loss_rows(names, th.stack([th.stack(losses[name]) for name in names]))
+
+    def _record_loss_rows(self, names: list[str], values: th.Tensor) -> None:
+        """
+        :meth:`_record_losses` for losses already stacked.
+
+        :param names: the losses' names
+        :param values: (len(names), gradient steps of this call)
+        """
+        self._pending_losses.append((names, values.detach()))
+        if self._guard is None or sum(rows.shape[1] for _, rows in self._pending_losses) >= _MAX_PENDING_STEPS:
+            self._flush_losses()
+
+    def _flush_losses(self) -> None:
+        """Read the recorded losses on the host: raise for the first non-finite one, log the means of the rest."""
+        pending, self._pending_losses = self._pending_losses, []
+        if not pending:
             return
-        values = th.stack([th.stack(losses[name]) for name in names]).detach().cpu().numpy()
+        names = pending[0][0]
+        values = th.cat([values for _, values in pending], dim=1).cpu().numpy()
         finite = np.isfinite(values)
         if not finite.all():
+            if self._guard is not None:
+                self._guard.zero_()  # a later learn() starts again from the last finite model
             bad = np.argwhere(~finite)  # (loss, step) pairs, loss-major: the earliest step, first loss of that step
             row, col = bad[np.argmin(bad[:, 1])]
             step = self._n_updates - values.shape[1] + int(col) + 1
@@ -252,6 +332,10 @@ class OfflineAlgorithm:
         for name, row_values in zip(names, values, strict=True):
             self.logger.record_mean(f"train/{name}", float(row_values.mean()))  # type: ignore[attr-defined]
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")  # type: ignore[attr-defined]
+
+    def dump_logs(self) -> None:
+        self._flush_losses()
+        super().dump_logs()  # type: ignore[misc]
 
     def _setup_learn(
         self,
@@ -327,8 +411,16 @@ class OfflineAlgorithm:
                 break
             if log_interval > 0 and self.num_timesteps % log_interval == 0:
                 self.dump_logs()  # type: ignore[attr-defined]
+        self._flush_losses()
         callback.on_training_end()
         return self
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_dataset", "_dataset_generator"]  # type: ignore[misc]
+        return [
+            *super()._excluded_save_params(),
+            "_dataset",
+            "_dataset_generator",
+            "_guard",
+            "_pending_losses",
+            "_deferred_optimizers",
+        ]  # type: ignore[misc]
