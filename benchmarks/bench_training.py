@@ -220,6 +220,8 @@ def machine() -> str:
 
 
 def commit() -> str:
+    if os.environ.get("SB3_BCQ_COMMIT"):  # a copy of the tree without .git (the GPU machine's) is told its commit
+        return os.environ["SB3_BCQ_COMMIT"]
     try:
         return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True).strip()
     except (OSError, subprocess.CalledProcessError):
