@@ -307,8 +307,18 @@ def test_scheduler_retries_crashes_and_resumes(tmp_path: pathlib.Path, fake_task
     assert list(report.failed) == ["c"] and report.blocked == ["d"]
     assert json.loads((tmp_path / "b" / "done.json").read_text())["attempt"] == 2  # retried once, then finished
     assert not (tmp_path / "c" / "done.json").exists() and (tmp_path / "c" / "scratch.txt").exists()
-    status = {item.task.path: item.state for item in grid.grid_status(tmp_path)}
-    assert status == {"a": "done", "b": "done", "c": "incomplete", "d": "pending", "e": "done"}
+    statuses = grid.grid_status(tmp_path)
+    assert {item.task.path: item.state for item in statuses} == {
+        "a": "done",
+        "b": "done",
+        "c": "incomplete",
+        "d": "pending",
+        "e": "done",
+    }
+    assert all((item.record is not None) == (item.state == "done") for item in statuses)
+    summary = grid.format_status(statuses, verbose=True)
+    assert "incomplete c (attempts: 2)" in summary and "finished: " in summary
+    assert f"done       a (attempts: 1, {statuses[0].record['wall_time_s']:.0f} s)" in summary
 
     # Started again: finished tasks are skipped, the incomplete one is cleared and run again.
     (tmp_path / "c" / "junk.bin").write_bytes(b"left by a crash")

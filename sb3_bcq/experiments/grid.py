@@ -1221,11 +1221,13 @@ class TaskStatus:
     :param state: ``done``, ``running``, ``incomplete`` (a folder without ``done.json``), ``pending`` (never
         started) or ``stale`` (finished with other settings than the latest plan's)
     :param attempts: attempts so far
+    :param record: the finished task's ``done.json`` (wall time, commit, host), None until it is done
     """
 
     task: Task
     state: str
     attempts: int
+    record: dict[str, Any] | None = None
 
 
 def grid_status(root: str | os.PathLike) -> list[TaskStatus]:
@@ -1244,7 +1246,7 @@ def grid_status(root: str | os.PathLike) -> list[TaskStatus]:
             state = "running"
         else:
             state = "incomplete"
-        statuses.append(TaskStatus(task, state, attempts))
+        statuses.append(TaskStatus(task, state, attempts, record))
     return statuses
 
 
@@ -1255,14 +1257,31 @@ def format_status(statuses: list[TaskStatus], verbose: bool = False) -> str:
         counts.setdefault(status.task.kind, {}).setdefault(status.state, 0)
         counts[status.task.kind][status.state] += 1
     states = ("done", "running", "incomplete", "pending", "stale")
-    lines = [f"{'kind':<16}" + "".join(f"{state:>12}" for state in states)]
+    wall: dict[str, float] = {}
+    commits: set[str] = set()
+    for status in statuses:
+        if status.state == "done" and status.record is not None:
+            wall[status.task.kind] = wall.get(status.task.kind, 0.0) + float(status.record.get("wall_time_s", 0.0))
+            commits.add(
+                str(status.record.get("commit", "unknown"))[:12] + ("+dirty" if status.record.get("dirty") else "")
+            )
+    lines = [f"{'kind':<16}" + "".join(f"{state:>12}" for state in states) + f"{'done (h)':>12}"]
     for kind, row in sorted(counts.items()):
-        lines.append(f"{kind:<16}" + "".join(f"{row.get(state, 0):>12}" for state in states))
+        lines.append(
+            f"{kind:<16}"
+            + "".join(f"{row.get(state, 0):>12}" for state in states)
+            + f"{wall.get(kind, 0) / 3600:>12.2f}"
+        )
     left = sum(status.task.estimate_s for status in statuses if status.state != "done")
     lines.append(f"remaining: ~{left / 3600:.1f} CPU-hours estimated ({len(statuses)} tasks)")
+    lines.append(
+        f"finished: {sum(wall.values()) / 3600:.2f} task-hours of wall time (tasks ran in parallel), at commit "
+        + (", ".join(sorted(commits)) or "-")
+    )
     for status in statuses:
         if verbose or status.state in ("running", "incomplete", "stale"):
-            lines.append(f"  {status.state:<10} {status.task.path} (attempts: {status.attempts})")
+            took = f", {status.record['wall_time_s']:.0f} s" if status.record and "wall_time_s" in status.record else ""
+            lines.append(f"  {status.state:<10} {status.task.path} (attempts: {status.attempts}{took})")
     return "\n".join(lines)
 
 
