@@ -425,6 +425,23 @@ def test_value_axes_turn_logarithmic_when_values_diverge() -> None:
     assert figures.value_scale([np.array([-5.0, -8.0, -3e4, -2e6])]) == "symlog"
 
 
+def test_behavioural_curves_are_cut_to_the_learners_range() -> None:
+    steps = np.arange(5_000, 100_001, 5_000)
+    panel = figures.PanelResults("Hopper-v5", "fixed")
+    panel.returns = {
+        "bcq": [figures.Curve(0, np.arange(5_000, 25_001, 5_000), np.ones(5))],
+        figures.BEHAVIORAL: [figures.Curve(0, steps, steps / 100.0)],
+    }
+    empty = np.zeros(0)
+    panel.values = {figures.BEHAVIORAL: [figures.ValueCurve(0, steps, steps / 10.0, empty, empty, empty, "restored")]}
+    last = figures._last_iteration(panel, ["bcq"])
+    clipped = figures._clipped(panel, last)
+    assert last == 25_000
+    assert clipped.returns[figures.BEHAVIORAL][0].returns.max() == 250.0  # not 1000: the y-range is the plotted one
+    assert clipped.values[figures.BEHAVIORAL][0].timesteps.max() == 25_000
+    assert panel.returns[figures.BEHAVIORAL][0].timesteps.max() == 100_000  # the loaded results are not changed
+
+
 def test_resumed_grid_skips_finished_runs(finished_grid: pathlib.Path) -> None:
     before = {path: path.stat().st_mtime_ns for path in finished_grid.glob("**/done.json")}
     lines: list[str] = []

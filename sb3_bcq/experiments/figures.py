@@ -19,7 +19,7 @@ import json
 import os
 import pathlib
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -298,6 +298,34 @@ def _last_iteration(panel: PanelResults, algorithms: Sequence[str]) -> int:
     return last
 
 
+def _clipped(panel: PanelResults, last: int) -> PanelResults:
+    """The panel with the behavioural agent's curves cut at iteration ``last``, so that the y-range is the plotted
+    range's (the fixed setting's behavioural DDPG runs longer than the learners train)."""
+    returns = dict(panel.returns)
+    values = dict(panel.values)
+    if returns.get(BEHAVIORAL):
+        returns[BEHAVIORAL] = [
+            replace(curve, timesteps=curve.timesteps[keep], returns=curve.returns[keep])
+            for curve in returns[BEHAVIORAL]
+            for keep in [curve.timesteps <= last]
+            if keep.any()
+        ]
+    if values.get(BEHAVIORAL):
+        values[BEHAVIORAL] = [
+            replace(
+                curve,
+                timesteps=curve.timesteps[keep],
+                q_mean=curve.q_mean[keep],
+                true_timesteps=curve.true_timesteps[true_keep],
+                true_value=curve.true_value[true_keep],
+                true_q=curve.true_q[true_keep],
+            )
+            for curve in values[BEHAVIORAL]
+            for keep, true_keep in [(curve.timesteps <= last, curve.true_timesteps <= last)]
+        ]
+    return replace(panel, returns=returns, values=values)
+
+
 def _marker(x: np.ndarray) -> str | None:
     """A marker for a curve of one or two points, which a line alone would hide."""
     return "o" if len(x) <= 2 else None
@@ -381,10 +409,12 @@ def plot_panels(
     axes = figure.subplots(2, len(panels), squeeze=False)
     for column, panel in enumerate(panels):
         top, bottom = axes[0, column], axes[1, column]
+        last = _last_iteration(panel, algorithms)
+        if last:
+            panel = _clipped(panel, last)
         _plot_returns(top, panel, algorithms, style)
         _plot_values(bottom, panel, algorithms)
         top.set_title(f"{panel.env_id}: {SETTING_TITLES.get(panel.setting, panel.setting)}")
-        last = _last_iteration(panel, algorithms)
         if last:
             # The behavioural DDPG of the fixed setting runs longer than the learners train: show the learners' range.
             for ax in (top, bottom):
