@@ -296,16 +296,6 @@ class BCQPolicy(OfflinePolicy):
             share_features_extractor=False,
         )
 
-    def _make_optimizer(self, module: nn.Module, lr_schedule: Schedule, **overrides: Any) -> th.optim.Optimizer:
-        return self.optimizer_class(module.parameters(), lr=lr_schedule(1), **{**self.optimizer_kwargs, **overrides})
-
-    @staticmethod
-    def _frozen_copy(online: nn.Module, target: nn.Module) -> Any:
-        """A target network: the online network's weights, never trained by gradients."""
-        target.load_state_dict(online.state_dict())
-        target.requires_grad_(False)
-        return target
-
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(

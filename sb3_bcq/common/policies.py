@@ -8,7 +8,8 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
-from stable_baselines3.common.type_aliases import PyTorchObs
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
 
 
 class OfflinePolicy(BasePolicy):
@@ -64,6 +65,18 @@ class OfflinePolicy(BasePolicy):
             optimizer_kwargs=self.optimizer_kwargs,
         )
         return data
+
+    def _make_optimizer(self, module: nn.Module, lr_schedule: Schedule, **overrides: Any) -> th.optim.Optimizer:
+        """The policy's optimizer class for ``module``, at the schedule's initial rate; ``overrides`` extend its
+        keyword arguments (a network's own weight decay)."""
+        return self.optimizer_class(module.parameters(), lr=lr_schedule(1), **{**self.optimizer_kwargs, **overrides})
+
+    @staticmethod
+    def _frozen_copy(online: nn.Module, target: nn.Module) -> Any:
+        """A target network: the online network's weights, never trained by gradients."""
+        target.load_state_dict(online.state_dict())
+        target.requires_grad_(False)
+        return target
 
     def features(self, obs: th.Tensor) -> th.Tensor:
         """Flatten (preprocessed) observations for the networks: (batch, *obs_shape) -> (batch, features_dim)."""

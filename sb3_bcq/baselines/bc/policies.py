@@ -73,7 +73,7 @@ class BCPolicy(OfflinePolicy):
             activation_fn=self.activation_fn,
             normalize_images=self.normalize_images,
         )
-        self.actor.optimizer = self.optimizer_class(self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.actor.optimizer = self._make_optimizer(self.actor, lr_schedule)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

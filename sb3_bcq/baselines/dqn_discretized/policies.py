@@ -114,11 +114,11 @@ class DiscretizedDQNPolicy(OfflinePolicy):
         self.features_extractor = self.make_features_extractor()
         features_dim = self.features_extractor.features_dim
         self.q_net = QNetwork(features_dim, action_dim, self.n_bins, self.net_arch, self.activation_fn)
-        self.q_net_target = QNetwork(features_dim, action_dim, self.n_bins, self.net_arch, self.activation_fn)
-        self.q_net_target.load_state_dict(self.q_net.state_dict())
-        self.q_net_target.requires_grad_(False)
+        self.q_net_target = self._frozen_copy(
+            self.q_net, QNetwork(features_dim, action_dim, self.n_bins, self.net_arch, self.activation_fn)
+        )
         self.q_net_target.train(False)
-        self.optimizer = self.optimizer_class(self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.optimizer = self._make_optimizer(self.q_net, lr_schedule)
         self.register_buffer("bins", th.linspace(-1.0, 1.0, self.n_bins))
 
     def _get_constructor_parameters(self) -> dict[str, Any]:

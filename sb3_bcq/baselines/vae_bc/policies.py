@@ -95,8 +95,7 @@ class VAEBCPolicy(OfflinePolicy):
             self.latent_clip,
             self.log_std_bounds,  # type: ignore[arg-type]
         )
-        optimizer_kwargs = {**self.optimizer_kwargs, "weight_decay": self.vae_weight_decay}
-        self.vae.optimizer = self.optimizer_class(self.vae.parameters(), lr=lr_schedule(1), **optimizer_kwargs)
+        self.vae.optimizer = self._make_optimizer(self.vae, lr_schedule, weight_decay=self.vae_weight_decay)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
