@@ -23,6 +23,7 @@ import torch as th
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from sb3_bcq.common.buffers import TensorDataset
+from sb3_bcq.common.utils import require_fused
 
 # Eager iterations on a side stream before the capture, as CUDA graphs require: they allocate the optimizers'
 # state and the libraries' workspaces outside the graph's memory pool. They are real training steps.
@@ -48,9 +49,7 @@ class CapturedStep:
     ) -> None:
         if dataset.device.type != "cuda":
             raise ValueError(f"CUDA graphs need a CUDA device, the dataset is on {dataset.device}")
-        not_fused = [type(opt).__name__ for opt in optimizers if not opt.defaults.get("fused")]
-        if not_fused:
-            raise ValueError(f"CUDA graphs need fused optimizers, got {', '.join(not_fused)}")
+        require_fused(optimizers, "CUDA graphs")
         for optimizer in optimizers:
             for group in optimizer.param_groups:
                 group["capturable"] = True

@@ -32,6 +32,7 @@ from sb3_bcq.common.buffers import (
     dataset_path,
     load_buffer,
 )
+from sb3_bcq.common.utils import require_fused
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflineAlgorithm")
 
@@ -117,6 +118,7 @@ class OfflineAlgorithm:
     # Deferred non-finite checks (see _use_deferred_checks): the device flag and the losses not yet read.
     _guard: th.Tensor | None = None
     _pending_losses: list[tuple[list[str], th.Tensor]]
+    _pending_steps: int = 0
     _deferred_optimizers: tuple[th.optim.Optimizer, ...] | list[th.optim.Optimizer] = ()
 
     def _setup_model(self) -> None:
@@ -282,9 +284,7 @@ class OfflineAlgorithm:
         self._deferred_optimizers = list(optimizers or [])
         if optimizers is None:
             return
-        not_fused = [type(opt).__name__ for opt in optimizers if not opt.defaults.get("fused")]
-        if not_fused:
-            raise ValueError(f"deferred non-finite checks need fused optimizers, got {', '.join(not_fused)}")
+        require_fused(optimizers, "deferred non-finite checks")
         self._guard = th.zeros((), device=self.device)
 
     def _record_losses(self, losses: dict[str, list[th.Tensor]]) -> None:
@@ -308,12 +308,13 @@ class OfflineAlgorithm:
         :param values: (len(names), gradient steps of this call)
         """
         self._pending_losses.append((names, values.detach()))
-        if self._guard is None or sum(rows.shape[1] for _, rows in self._pending_losses) >= _MAX_PENDING_STEPS:
+        self._pending_steps += values.shape[1]
+        if self._guard is None or self._pending_steps >= _MAX_PENDING_STEPS:
             self._flush_losses()
 
     def _flush_losses(self) -> None:
         """Read the recorded losses on the host: raise for the first non-finite one, log the means of the rest."""
-        pending, self._pending_losses = self._pending_losses, []
+        pending, self._pending_losses, self._pending_steps = self._pending_losses, [], 0
         if not pending:
             return
         names = pending[0][0]

@@ -2,10 +2,24 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 
+import torch as th
 from torch import nn
+
+
+def require_fused(optimizers: Iterable[th.optim.Optimizer], purpose: str) -> None:
+    """
+    Raise unless every optimizer is a fused one: only those read a device-side ``found_inf`` flag and keep their
+    step counters on the device, which deferred checks and CUDA graphs rely on.
+
+    :param optimizers: the optimizers
+    :param purpose: what needs them, for the error (e.g. ``"CUDA graphs"``)
+    """
+    not_fused = [type(opt).__name__ for opt in optimizers if not opt.defaults.get("fused")]
+    if not_fused:
+        raise ValueError(f"{purpose} need fused optimizers, got {', '.join(not_fused)}")
 
 
 @contextmanager
