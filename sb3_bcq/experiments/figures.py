@@ -298,31 +298,32 @@ def _last_iteration(panel: PanelResults, algorithms: Sequence[str]) -> int:
     return last
 
 
+def _cut_returns(curve: Curve, last: int) -> Curve:
+    keep = curve.timesteps <= last
+    return replace(curve, timesteps=curve.timesteps[keep], returns=curve.returns[keep])
+
+
+def _cut_values(curve: ValueCurve, last: int) -> ValueCurve:
+    keep, true_keep = curve.timesteps <= last, curve.true_timesteps <= last
+    return replace(
+        curve,
+        timesteps=curve.timesteps[keep],
+        q_mean=curve.q_mean[keep],
+        true_timesteps=curve.true_timesteps[true_keep],
+        true_value=curve.true_value[true_keep],
+        true_q=curve.true_q[true_keep],
+    )
+
+
 def _clipped(panel: PanelResults, last: int) -> PanelResults:
     """The panel with the behavioural agent's curves cut at iteration ``last``, so that the y-range is the plotted
     range's (the fixed setting's behavioural DDPG runs longer than the learners train)."""
-    returns = dict(panel.returns)
-    values = dict(panel.values)
+    returns, values = dict(panel.returns), dict(panel.values)
     if returns.get(BEHAVIORAL):
-        returns[BEHAVIORAL] = [
-            replace(curve, timesteps=curve.timesteps[keep], returns=curve.returns[keep])
-            for curve in returns[BEHAVIORAL]
-            for keep in [curve.timesteps <= last]
-            if keep.any()
-        ]
+        cut = [_cut_returns(curve, last) for curve in returns[BEHAVIORAL]]
+        returns[BEHAVIORAL] = [curve for curve in cut if curve.timesteps.size]
     if values.get(BEHAVIORAL):
-        values[BEHAVIORAL] = [
-            replace(
-                curve,
-                timesteps=curve.timesteps[keep],
-                q_mean=curve.q_mean[keep],
-                true_timesteps=curve.true_timesteps[true_keep],
-                true_value=curve.true_value[true_keep],
-                true_q=curve.true_q[true_keep],
-            )
-            for curve in values[BEHAVIORAL]
-            for keep, true_keep in [(curve.timesteps <= last, curve.true_timesteps <= last)]
-        ]
+        values[BEHAVIORAL] = [_cut_values(curve, last) for curve in values[BEHAVIORAL]]
     return replace(panel, returns=returns, values=values)
 
 
