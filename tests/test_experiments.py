@@ -407,6 +407,16 @@ def test_plotting_a_finished_grid_writes_the_figures(finished_grid: pathlib.Path
     returns_table = text.split("Final value estimate")[0]
     rows = {line.split("|")[1].strip(): line for line in returns_table.splitlines() if line.startswith("| ")}
     assert "(1)" in rows["BCQ"] and "(1)" in rows["DDPG"] and "(1)" in rows["Behavioral (batch; concurrent: agent)"]
+    # Each trial apart: its every evaluation, its batch's return, its final value against its final true value.
+    run = finished_grid / "runs/Pendulum-v1/random/bcq/seed_0"
+    evaluations = np.load(run / "evaluations.npz")["results"].mean(axis=1)
+    values = np.load(run / "values.npz")
+    per_seed, final = text.split("Every evaluation per seed")[1].split("final true value per seed.")
+    seeds = {line.split("|")[1].strip(): line for line in per_seed.splitlines() if line.startswith("| ")}
+    assert "seed 0: " + " ".join(f"{r:.0f}" for r in evaluations) in seeds["BCQ"]
+    batch = json.loads((finished_grid / "data/Pendulum-v1/random/seed_0/dataset/provenance.json").read_text())
+    assert f"seed 0: {batch['episodes']['mean_return']:.1f}" in seeds["Batch's average return"]
+    assert f"seed 0: {values['q_mean'][-1]:.1f} / {values['true_value'][-1]:.1f}" in final
 
     # A run without done.json is never read, whatever it holds.
     copy = tmp_path / "copy"

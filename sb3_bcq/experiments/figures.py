@@ -141,6 +141,7 @@ class PanelResults:
     :param returns: per agent (algorithms and ``behavioral``), one curve per finished seed
     :param values: per agent, one value curve per finished seed that has them
     :param batch_returns: per seed, the average return of the complete episodes in the dataset
+    :param batch_seeds: the seeds of ``batch_returns``
     """
 
     env_id: str
@@ -148,6 +149,7 @@ class PanelResults:
     returns: dict[str, list[Curve]] = field(default_factory=dict)
     values: dict[str, list[ValueCurve]] = field(default_factory=dict)
     batch_returns: list[float] = field(default_factory=list)
+    batch_seeds: list[int] = field(default_factory=list)
 
     @property
     def empty(self) -> bool:
@@ -255,6 +257,7 @@ def load_panel(
         value = _batch_return(root / dataset_task / "dataset")
         if value is not None:
             panel.batch_returns.append(float(value))
+            panel.batch_seeds.append(seed)
         if setting == "fixed":
             folder = root / dataset_task / BEHAVIORAL
             _append(panel.returns, BEHAVIORAL, read_evaluations(folder / EVALUATIONS_NAME, seed))
@@ -550,7 +553,52 @@ def summary_table(panels: list[PanelResults], algorithms: Sequence[str]) -> str:
             )
         if any(cell != "–" for cell in cells):
             lines.append(f"| {LABELS.get(algo, algo)} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + _per_seed_tables(panels, algorithms, header, rule)) + "\n"
+
+
+def _seeds_row(label: str, cells: list[list[str]]) -> str | None:
+    """One markdown row of per-seed cells (``seed k: ...`` joined by an escaped bar), or None if all are empty."""
+    if not any(cells):
+        return None
+    return f"| {label} | " + " | ".join(" \\| ".join(cell) or "–" for cell in cells) + " |"
+
+
+def _per_seed_tables(panels: list[PanelResults], algorithms: Sequence[str], header: str, rule: str) -> list[str]:
+    """
+    Each trial apart, because a mean over two or three seeds and one final point hide a lot: every evaluation of
+    every seed (the behavioural agent's within the learners' range), the batch's return per seed, and each seed's
+    final value estimate against its final true value.
+    """
+    clipped = [_clipped(p, _last_iteration(p, algorithms)) for p in panels]
+    lines = ["", "Every evaluation per seed, in order (seed k: the returns at each evaluation).", "", header, rule]
+    for agent in [*algorithms, BEHAVIORAL]:
+        cells = [
+            [f"seed {c.seed}: " + " ".join(f"{r:.0f}" for r in c.returns) for c in p.returns.get(agent, [])]
+            for p in clipped
+        ]
+        row = _seeds_row(LABELS.get(agent, agent), cells)
+        if row:
+            lines.append(row)
+    batch = [[f"seed {k}: {r:.1f}" for k, r in zip(p.batch_seeds, p.batch_returns, strict=True)] for p in panels]
+    row = _seeds_row("Batch's average return", batch)
+    if row:
+        lines.append(row)
+    lines += ["", "Final value estimate / final true value per seed.", "", header, rule]
+    for agent in algorithms:
+        cells = [
+            [
+                f"seed {c.seed}: "
+                + (f"{c.q_mean[-1]:.1f}" if c.q_mean.size else "–")
+                + " / "
+                + (f"{c.true_value[-1]:.1f}" if c.true_value.size else "–")
+                for c in p.values.get(agent, [])
+            ]
+            for p in panels
+        ]
+        row = _seeds_row(LABELS.get(agent, agent), cells)
+        if row:
+            lines.append(row)
+    return lines
 
 
 def write_table(

@@ -13,7 +13,8 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
 
 ``small``
     A stated reduction that fits all four Hopper-v5 settings (fixed, concurrent, imitation, robust imitation) x the
-    five algorithms (BCQ, offline DDPG, discretized DQN, BC, VAE-BC) on a 2-core CPU in about four hours.
+    five algorithms (BCQ, offline DDPG, discretized DQN, BC, VAE-BC) on a 2-core CPU in about four and a half hours
+    (measured: 9.1 task-hours for its 50 Hopper-v5 tasks, two at a time; docs/RESULTS.md).
 
     The arithmetic, with the rates of :data:`RATES` (gradient steps per second, one torch thread, 400-300
     networks, batch 100, measured on the project's 2-core machine): BCQ 22.7, offline DDPG 66.8, DQN 87, BC 296,
@@ -217,7 +218,7 @@ SCALES: dict[str, Scale] = {
         concurrent_steps=25_000,
         true_value_freq=10_000,
         checkpoint_freq=10_000,
-        description="100k-transition buffers, 25k iterations, 2 seeds: the four Hopper-v5 settings in ~4 h on 2 cores",
+        description="100k-transition buffers, 25k iterations, 2 seeds: four Hopper-v5 settings in ~4.5 h on 2 cores",
     ),
     "tiny": Scale(
         name="tiny",
