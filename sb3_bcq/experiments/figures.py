@@ -320,7 +320,10 @@ def _cut_values(curve: ValueCurve, last: int) -> ValueCurve:
 
 def _clipped(panel: PanelResults, last: int) -> PanelResults:
     """The panel with the behavioural agent's curves cut at iteration ``last``, so that the y-range is the plotted
-    range's (the fixed setting's behavioural DDPG runs longer than the learners train)."""
+    range's (the fixed setting's behavioural DDPG runs longer than the learners train). With ``last`` 0 (no learner
+    has recorded anything yet) there is no range to cut to, and the panel is returned as it is."""
+    if not last:
+        return panel
     returns, values = dict(panel.returns), dict(panel.values)
     if returns.get(BEHAVIORAL):
         cut = [_cut_returns(curve, last) for curve in returns[BEHAVIORAL]]
@@ -414,8 +417,7 @@ def plot_panels(
     for column, panel in enumerate(panels):
         top, bottom = axes[0, column], axes[1, column]
         last = _last_iteration(panel, algorithms)
-        if last:
-            panel = _clipped(panel, last)
+        panel = _clipped(panel, last)
         _plot_returns(top, panel, algorithms, style)
         _plot_values(bottom, panel, algorithms)
         top.set_title(f"{panel.env_id}: {SETTING_TITLES.get(panel.setting, panel.setting)}")
@@ -556,11 +558,11 @@ def summary_table(panels: list[PanelResults], algorithms: Sequence[str]) -> str:
     return "\n".join(lines + _per_seed_tables(panels, algorithms, header, rule)) + "\n"
 
 
-def _seeds_row(label: str, cells: list[list[str]]) -> str | None:
-    """One markdown row of per-seed cells (``seed k: ...`` joined by an escaped bar), or None if all are empty."""
+def _seeds_row(label: str, cells: list[list[str]]) -> list[str]:
+    """One markdown row of per-seed cells (``seed k: ...`` joined by an escaped bar), or none if all are empty."""
     if not any(cells):
-        return None
-    return f"| {label} | " + " | ".join(" \\| ".join(cell) or "–" for cell in cells) + " |"
+        return []
+    return [f"| {label} | " + " | ".join(" \\| ".join(cell) or "–" for cell in cells) + " |"]
 
 
 def _per_seed_tables(panels: list[PanelResults], algorithms: Sequence[str], header: str, rule: str) -> list[str]:
@@ -576,13 +578,9 @@ def _per_seed_tables(panels: list[PanelResults], algorithms: Sequence[str], head
             [f"seed {c.seed}: " + " ".join(f"{r:.0f}" for r in c.returns) for c in p.returns.get(agent, [])]
             for p in clipped
         ]
-        row = _seeds_row(LABELS.get(agent, agent), cells)
-        if row:
-            lines.append(row)
+        lines += _seeds_row(LABELS.get(agent, agent), cells)
     batch = [[f"seed {k}: {r:.1f}" for k, r in zip(p.batch_seeds, p.batch_returns, strict=True)] for p in panels]
-    row = _seeds_row("Batch's average return", batch)
-    if row:
-        lines.append(row)
+    lines += _seeds_row("Batch's average return", batch)
     lines += ["", "Final value estimate / final true value per seed.", "", header, rule]
     for agent in algorithms:
         cells = [
@@ -595,9 +593,7 @@ def _per_seed_tables(panels: list[PanelResults], algorithms: Sequence[str], head
             ]
             for p in panels
         ]
-        row = _seeds_row(LABELS.get(agent, agent), cells)
-        if row:
-            lines.append(row)
+        lines += _seeds_row(LABELS.get(agent, agent), cells)
     return lines
 
 
