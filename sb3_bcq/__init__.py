@@ -12,6 +12,7 @@ from sb3_bcq.version import __version__
 
 _EXPORTS = {
     "BCQ": "sb3_bcq.bcq",
+    "StackedBCQ": "sb3_bcq.bcq",
     "DiscreteBCQ": "sb3_bcq.discrete_bcq",
     "DiscreteBC": "sb3_bcq.baselines",
     "OfflineDQN": "sb3_bcq.baselines",

@@ -65,7 +65,10 @@ def frozen(module: nn.Module) -> Iterator[nn.Module]:
 
     :param module: the network whose parameters are not trained by the enclosed loss
     """
-    params = [p for p in module.parameters() if p.requires_grad]
+    # Only leaves can have their flag toggled. Under torch.func.functional_call (StackedBCQ) the module's parameters
+    # are slices of stacked tensors, computed from the leaves: freezing them is then a no-op, and the caller decides
+    # what is differentiated (it passes the networks it does not train detached, and asks autograd for its leaves).
+    params = [p for p in module.parameters() if p.requires_grad and p.is_leaf]
     for param in params:
         param.requires_grad_(False)
     try:
