@@ -135,6 +135,12 @@ def report(estimate: FQEEstimate, truth: TrueValues | None = None) -> str:
         f"(std {estimate.initial_state_std:.3f} over {estimate.n_initial_states} states)",
         f"  state-action pairs  Q(s, a) mean       {estimate.state_action_value:10.3f}   ({estimate.n_pairs} pairs)",
     ]
+    if estimate.out_of_bounds:
+        low, high = estimate.value_bounds
+        lines.append(
+            f"  WARNING: outside [{low:.3f}, {high:.3f}], the discounted returns the dataset's rewards can add up "
+            "to: FQE has extrapolated to actions the dataset does not cover (or diverged); do not trust it"
+        )
     if truth is not None:
         limit = "the env's time limit" if truth.horizon is None else f"{truth.horizon} steps"
         lines.append(

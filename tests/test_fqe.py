@@ -3,6 +3,8 @@ action at s', terminal flags, the sign), caching, stochastic policies, save/load
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch as th
@@ -13,6 +15,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from sb3_bcq import BC, BCQ
 from sb3_bcq.datasets import make_random
 from sb3_bcq.evaluate import main as evaluate_main
+from sb3_bcq.evaluate import report
 from sb3_bcq.evaluation import FQE, EvaluatedPolicy, episode_starts
 from tests.conftest import fill_random_buffer
 
@@ -121,6 +124,8 @@ def test_chain_values_by_hand(sign: float) -> None:
     assert estimate.initial_state_value == pytest.approx(chain_q(sign)[0, int(sign > 0)], abs=0.05)
     assert estimate.state_action_value == pytest.approx(chain_q(sign).mean(), abs=0.05)
     assert estimate.n_pairs == buffer.buffer_size
+    # rewards ±1 with γ = 0.9: no return made of them leaves [-10, 10]
+    assert estimate.value_bounds == pytest.approx((-10.0, 10.0)) and not estimate.out_of_bounds
     logged = fqe.logger.name_to_value
     assert logged["train/n_updates"] == 400 and {"train/critic_loss", "train/q_mean", "train/target_mean"} <= set(
         logged
@@ -205,6 +210,26 @@ def test_save_load_and_bad_input(tmp_path) -> None:
         FQE(ConstantPolicy(1, DISCRETE), buffer, **FAST)
     with pytest.raises(TypeError, match="predict"):
         FQE(object(), buffer, **FAST)
+
+
+def test_estimates_outside_the_rewards_bounds_are_flagged() -> None:
+    """
+    A diverged FQE (seen on Hopper-v5 for a policy far from the data: 1e5 against a true 34) is flagged: the
+    bounds are the dataset's rewards summed at γ, with 0 inside (an episode may end at once), and either estimate
+    outside them raises the warning, which the report prints.
+    """
+    buffer = chain_buffer(BOX)
+    buffer.rewards[: buffer.buffer_size] = np.abs(buffer.rewards[: buffer.buffer_size]) + 1.0  # all 2: bounds [0, 20]
+    fqe = FQE(ConstantPolicy(1.0, BOX), buffer, **FAST)
+    fqe.learn(1)
+    estimate = fqe.estimate()
+    assert estimate.value_bounds == pytest.approx((0.0, 20.0))
+    inside = dataclasses.replace(estimate, initial_state_value=19.0, state_action_value=0.5)
+    assert not inside.out_of_bounds and "WARNING" not in report(inside)
+    for field, value in (("initial_state_value", 20.5), ("state_action_value", -0.5)):
+        outside = dataclasses.replace(inside, **{field: value})
+        assert outside.out_of_bounds
+        assert "WARNING: outside [0.000, 20.000]" in report(outside)
 
 
 def test_fqe_of_a_saved_model_and_the_command_line(tmp_path, capsys) -> None:

@@ -59,6 +59,9 @@ class FQEEstimate:
     :param state_action_value: mean of Q(s, a) over every state-action pair of the dataset
     :param n_pairs: how many pairs that is
     :param gamma: the discount the values are computed with
+    :param value_bounds: the least and greatest discounted return that the dataset's rewards can add up to,
+        (min(r_min, 0), max(r_max, 0)) / (1 - γ): an estimate outside them has extrapolated (or diverged), since
+        Q^π of a policy whose rewards are the dataset's lies between them
     """
 
     initial_state_value: float
@@ -67,6 +70,13 @@ class FQEEstimate:
     state_action_value: float
     n_pairs: int
     gamma: float
+    value_bounds: tuple[float, float]
+
+    @property
+    def out_of_bounds(self) -> bool:
+        """Whether an estimate lies outside :attr:`value_bounds`: not to be trusted."""
+        low, high = self.value_bounds
+        return not all(low <= value <= high for value in (self.initial_state_value, self.state_action_value))
 
 
 class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
@@ -354,6 +364,10 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         rows = self._all_rows(dataset)
         obs = th.cat([chunk.observations for chunk in rows]).cpu().numpy()
         actions = th.cat([chunk.actions for chunk in rows]).cpu().numpy()
+        rewards = th.cat([chunk.rewards for chunk in rows])
+        # Episodes may end at any step, so a return can also be a partial sum: 0 is inside the bounds.
+        horizon = 1.0 / (1.0 - float(self.gamma))
+        bounds = (min(float(rewards.min()), 0.0) * horizon, max(float(rewards.max()), 0.0) * horizon)
         starts = episode_starts(self.replay_buffer)
         initial = self.q_values(obs[starts])
         pairs = self.q_values(obs, actions)
@@ -364,6 +378,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
             state_action_value=float(pairs.mean()),
             n_pairs=len(pairs),
             gamma=float(self.gamma),
+            value_bounds=bounds,
         )
 
     # --- Saving -----------------------------------------------------------------------------------------------------
