@@ -78,7 +78,7 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=100_000, help="transitions per dataset")
     parser.add_argument("--steps", type=int, default=1000, help="timed iterations per model")
     parser.add_argument("--warmup", type=int, default=50, help="untimed iterations first")
-    parser.add_argument("--cache", type=Path, default=Path("runs/bench_cache"), help="folder for the datasets")
+    parser.add_argument("--cache", type=Path, default=Path("benchmarks/.cache"), help="folder for the datasets")
     parser.add_argument("--output", type=Path, help="markdown file to append the results to")
     parser.add_argument("--worker", nargs=5, help=argparse.SUPPRESS)
     args = parser.parse_args()

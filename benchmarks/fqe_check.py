@@ -131,33 +131,34 @@ def _clock() -> tuple[float, float]:
     return time.time(), time.process_time()
 
 
+def _stage(folder: pathlib.Path, env_id: str, stage: str, output: pathlib.Path, what: str, build: Any) -> None:
+    """Run ``build()`` unless ``output`` is there, saying ``what`` and timing it as ``stage``."""
+    if output.exists():
+        return
+    print(f"[{env_id}] {what}", flush=True)
+    started = _clock()
+    build()
+    _timed(folder, stage, started)
+
+
 def _ensure_policies(folder: pathlib.Path, env_id: str, sizes: dict[str, int]) -> None:
-    """The expert DDPG, its dataset and BC, each skipped when already there."""
-    expert = folder / "ddpg.zip"
-    if not expert.exists():
-        print(f"[{env_id}] behavioural DDPG, {sizes['expert_steps']} steps", flush=True)
-        started = _clock()
-        train_behavioral(env_id, sizes["expert_steps"], expert, seed=0, progress_bar=False)
-        _timed(folder, "ddpg", started)
-    data = folder / "data"
-    if not data.exists():
-        print(f"[{env_id}] noisy-expert dataset, {sizes['size']} transitions", flush=True)
-        started = _clock()
-        make_noisy_expert(expert, sizes["size"], data, seed=1, progress_bar=False)
-        _timed(folder, "dataset", started)
-    if not (folder / "bc.zip").exists():
-        print(f"[{env_id}] BC, {sizes['bc_steps']} gradient steps", flush=True)
-        started = _clock()
-        bc = BC("MlpPolicy", None, replay_buffer=data, seed=0, device="cpu")
-        bc.learn(sizes["bc_steps"])
+    """The expert DDPG, its dataset, BC and the DDPG stopped early, each skipped when already there."""
+    expert, data = folder / "ddpg.zip", folder / "data"
+
+    def bc() -> None:
+        model = BC("MlpPolicy", None, replay_buffer=data, seed=0, device="cpu")
+        model.learn(sizes["bc_steps"])
         with atomic_path(folder / "bc.zip") as tmp:
-            bc.save(tmp)
-        _timed(folder, "bc", started)
-    if not (folder / "ddpg_early.zip").exists():
-        print(f"[{env_id}] behavioural DDPG stopped early, {sizes['early_steps']} steps", flush=True)
-        started = _clock()
-        train_behavioral(env_id, sizes["early_steps"], folder / "ddpg_early.zip", seed=0, progress_bar=False)
-        _timed(folder, "ddpg_early", started)
+            model.save(tmp)
+
+    steps, early = sizes["expert_steps"], sizes["early_steps"]
+    _stage(folder, env_id, "ddpg", expert, f"behavioural DDPG, {steps} steps",
+           lambda: train_behavioral(env_id, steps, expert, seed=0, progress_bar=False))  # fmt: skip
+    _stage(folder, env_id, "dataset", data, f"noisy-expert dataset, {sizes['size']} transitions",
+           lambda: make_noisy_expert(expert, sizes["size"], data, seed=1, progress_bar=False))  # fmt: skip
+    _stage(folder, env_id, "bc", folder / "bc.zip", f"BC, {sizes['bc_steps']} gradient steps", bc)
+    _stage(folder, env_id, "ddpg_early", folder / "ddpg_early.zip", f"behavioural DDPG stopped early, {early} steps",
+           lambda: train_behavioral(env_id, early, folder / "ddpg_early.zip", seed=0, progress_bar=False))  # fmt: skip
 
 
 def _evaluate(folder: pathlib.Path, env_id: str, name: str, sizes: dict[str, int]) -> dict[str, Any]:
