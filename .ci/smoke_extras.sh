@@ -1,14 +1,17 @@
 #!/usr/bin/env bash
 # Each extra the README names, installed alone into a throwaway virtual environment, running the README's commands
 # for it on tiny inputs: a requirement missing from an extra fails here with the missing module's name, which the
-# test environment (every extra at once) cannot show. pip's cache keeps the installs to a few minutes.
+# test environment (every extra at once) cannot show.
 #   [zoo]   python -m sb3_bcq.train on a 1k-step Pendulum dataset, python -m sb3_bcq.enjoy, rl_zoo3's all_plots
 #   [ray]   a two-task tiny grid on --backend ray (its training task is a zoo run: [ray] includes [zoo])
 #   [plots] python -m sb3_bcq.experiments plot and table on that finished grid
-#   [export] a tiny BCQ to ONNX, and FQE of it with the true value
+#   [export] python -m sb3_bcq.export on a tiny BCQ (checked with onnxruntime), and FQE of it with --true-value
 #   [minari] export-minari, then BCQ on minari:<id>;  [hdf5] load_d4rl
 #   [box2d], [atari] python -m sb3_bcq.datasets discrete on LunarLander-v3 and Pong
-#   [export] python -m sb3_bcq.export on a tiny BCQ (checked with onnxruntime), and FQE of it with --true-value
+# The core install (torch and setup.cfg's install_requires, what every extra needs) is made once, in a fresh venv
+# of its own; each extra's venv sees it through a .pth file, after its own site-packages, and pip installs only
+# what the extra adds (measured: 33 s per extra instead of 99 s). pip never writes outside the venv it runs in, so
+# the core venv stays the core install: checked at the end.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
@@ -17,12 +20,22 @@ trap 'rm -rf "$work"' EXIT
 export MPLBACKEND=Agg OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONWARNINGS=ignore::DeprecationWarning
 tiny_net='policy_kwargs:dict(net_arch=[32, 32])'
 
-fresh_venv() {  # fresh_venv EXTRA: a new venv with torch (CPU build unless a GPU) and only that extra
+site_packages() { "$1" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])'; }
+
+# The core venv: torch (the CPU build unless a GPU) and the package without extras.
+core="$work/venv-core"
+python3 -m venv "$core"
+make --no-print-directory -C "$root" install-torch PYTHON="$core/bin/python" >"$work/core-install.log" 2>&1 \
+    && "$core/bin/python" -m pip install -q -e "$root" >>"$work/core-install.log" 2>&1 \
+    || { tail -20 "$work/core-install.log"; exit 1; }
+core_site=$(site_packages "$core/bin/python")
+core_freeze=$("$core/bin/python" -m pip freeze)
+
+fresh_venv() {  # fresh_venv EXTRA: a new venv over the core one, with only that extra's requirements added
     local venv="$work/venv-$1"
     python3 -m venv "$venv"
-    make --no-print-directory -C "$root" install-torch PYTHON="$venv/bin/python" >"$work/$1-install.log" 2>&1 \
-        || { tail -20 "$work/$1-install.log"; return 1; }
-    "$venv/bin/python" -m pip install -q -e "$root[$1]" >>"$work/$1-install.log" 2>&1 \
+    echo "$core_site" >"$(site_packages "$venv/bin/python")/_sb3_bcq_core.pth"
+    "$venv/bin/python" -m pip install -q -e "$root[$1]" >"$work/$1-install.log" 2>&1 \
         || { tail -20 "$work/$1-install.log"; return 1; }
     echo "$venv/bin/python"
 }
@@ -104,4 +117,5 @@ py=$(fresh_venv atari)
 step atari "a discrete dataset of an Atari game from SB3's DQN (AtariWrapper, 4 frames)"
 "$py" -m sb3_bcq.datasets discrete --env PongNoFrameskip-v4 --steps 100 --size 50 --n-eval-episodes 0 --out "$work/pong"
 cd "$root"
+test "$("$core/bin/python" -m pip freeze)" = "$core_freeze" || { echo "an extra's install changed the core venv"; exit 1; }
 echo "every extra works from a fresh environment"
