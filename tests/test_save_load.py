@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import struct
 import zipfile
 
@@ -61,6 +62,22 @@ def test_round_trip_keeps_networks_target_and_optimizers(pendulum_buffer, tmp_pa
     th.manual_seed(5)
     assert np.array_equal(stochastic, loaded.predict(obs, deterministic=False)[0])
     assert loaded.n_value_samples == model.n_value_samples and loaded.kl_weight == model.kl_weight
+
+
+def test_the_data_record_holds_no_network_and_no_dataset(pendulum_buffer, tmp_path):
+    """
+    Networks travel in policy.pth only, the dataset not at all: none of them, nor the training loop's state, is
+    pickled into the zip's data record (where a network would be stored twice, and a dataset would swell the file).
+    """
+    model = trained(pendulum_buffer)
+    model.save(tmp_path / "bcq.zip")
+    with zipfile.ZipFile(tmp_path / "bcq.zip") as archive:
+        record = json.loads(archive.read("data"))
+    networks = ["vae", "actor", "critic", "value", "value_target", "actor_target", "critic_target", "_captured"]
+    training_state = ["_dataset", "_dataset_generator", "_guard", "_pending_losses", "_deferred_optimizers"]
+    for name in [*networks, *training_state, "replay_buffer"]:
+        assert name not in record, name
+    assert {"policy_class", "variant", "n_value_samples"} <= record.keys()  # the settings are there
 
 
 def test_dataset_path_recorded_and_training_resumes(pendulum_buffer, tmp_path):
