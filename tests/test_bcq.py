@@ -15,7 +15,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from sb3_bcq import BCQ
-from sb3_bcq.common.utils import denormals_flushed
+from sb3_bcq.common.utils import _openmp_runtime, denormals_flushed, flush_denormal, set_flush_denormal
 from sb3_bcq.common.vae import vae_loss
 from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer, vae_terms_by_hand
 
@@ -259,12 +259,12 @@ def test_subnormals_are_flushed_inside_learn_and_the_mode_restored_after(pendulu
 
     class Probe(BaseCallback):
         def _on_step(self):
-            seen.append(denormals_flushed())
+            seen.append(denormals_flushed(every_thread=True))
             if self.model.num_timesteps == 3 and self.model.fail:
                 raise RuntimeError("stop")
             return True
 
-    th.set_flush_denormal(flushed_before)
+    set_flush_denormal(flushed_before)
     try:
         model = make_model(pendulum_buffer)
         model.fail = False
@@ -279,7 +279,28 @@ def test_subnormals_are_flushed_inside_learn_and_the_mode_restored_after(pendulu
         model.learn(2, callback=Probe())
         assert seen == [flushed_before] * 2
     finally:
-        th.set_flush_denormal(False)
+        set_flush_denormal(False)
+
+
+def test_flushing_reaches_every_thread_torch_computes_on():
+    """
+    The mode is per thread: a product split between two threads must read zero in every row inside the scope (the
+    worker thread flushes too, which torch.set_flush_denormal alone leaves it not doing) and not after it.
+    """
+    if _openmp_runtime() is None:
+        pytest.skip("torch's parallel backend here is not OpenMP: only the calling thread can be set")
+    threads = th.get_num_threads()
+    th.set_num_threads(2)
+    try:
+        subnormal = th.full((512, 512), 1e-39)
+        ones = th.ones(512, 512)
+        with flush_denormal():
+            assert not th.mm(subnormal, ones).any() and denormals_flushed(every_thread=True)
+        assert (th.mm(subnormal, ones) != 0).all() and not denormals_flushed(every_thread=True)
+        assert (subnormal * 1.0 != 0).all()
+    finally:
+        set_flush_denormal(False)
+        th.set_num_threads(threads)
 
 
 def test_progress_bar_and_logger_keys(pendulum_buffer, tmp_path):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import ctypes
+import functools
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 
@@ -24,14 +26,66 @@ def require_fused(optimizers: Iterable[th.optim.Optimizer], purpose: str) -> Non
 
 # The smallest normal float32 is about 1.18e-38: this one is subnormal, and flushed to zero when flushing is on.
 _SUBNORMAL = 1e-39
+# Well above torch's grain size (32768 elements) times the thread count: an elementwise kernel this large is split
+# between every intra-op thread.
+_PARALLEL_ELEMENTS = 1 << 20
 
 
-def denormals_flushed() -> bool:
+def denormals_flushed(every_thread: bool = False) -> bool:
     """
     Whether the CPU flushes subnormal floats to zero now. torch can set the mode but has no getter, so a subnormal
     is multiplied by one and the result read.
+
+    :param every_thread: whether every intra-op thread flushes too (a product large enough to be split between
+        all of torch's threads, every element of which must read zero), not only the calling thread
     """
+    if every_thread:
+        return bool(((th.full((_PARALLEL_ELEMENTS,), _SUBNORMAL) * 1.0) == 0.0).all())
     return bool((th.tensor([_SUBNORMAL]) * 1.0).item() == 0.0)
+
+
+# libgomp's entry point for a parallel region: GOMP_parallel(fn, data, num_threads, flags) runs fn(data) once on
+# each thread of the team, the calling thread included.
+_TEAM_FUNCTION = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
+
+
+@functools.cache
+def _openmp_runtime() -> ctypes.CDLL | None:
+    """The libgomp that torch's CPU kernels run their threads on, when torch's parallel backend is OpenMP."""
+    if "OpenMP" not in th.__config__.parallel_info().split("ATen parallel backend:")[-1].splitlines()[0]:
+        return None
+    try:
+        # torch's wheel bundles libgomp (possibly under a hashed name); the one already mapped into this process
+        # is the one whose threads run the kernels.
+        with open("/proc/self/maps") as maps:
+            paths = {line.split()[-1] for line in maps if "libgomp" in line}
+        library = ctypes.CDLL(sorted(paths)[0]) if paths else None
+        if library is not None:
+            library.GOMP_parallel.argtypes = [_TEAM_FUNCTION, ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint]
+            library.GOMP_parallel.restype = None
+        return library
+    except (OSError, AttributeError):
+        return None
+
+
+def set_flush_denormal(mode: bool) -> None:
+    """
+    ``torch.set_flush_denormal(mode)`` on the calling thread and on each of torch's intra-op threads.
+
+    The flush-to-zero mode is a per-thread CPU register, and torch's setter writes only the caller's: with more
+    than one thread, the threads that compute the rest of every matrix product and elementwise kernel kept
+    computing on subnormals at full cost (measured: a 512x512 product of subnormals, 2 threads, 361 ms flushed
+    with torch's setter alone, 3 ms with this one). Here the mode is also set from inside one OpenMP parallel region
+    of torch's own runtime, which runs on the same pool of threads as its kernels. Without an OpenMP runtime (other
+    builds and platforms) only the calling thread is set, as torch does.
+
+    :param mode: flush subnormals to zero (True) or compute on them (False)
+    """
+    th.set_flush_denormal(mode)
+    runtime, threads = _openmp_runtime(), th.get_num_threads()
+    if runtime is None or threads < 2:
+        return
+    runtime.GOMP_parallel(_TEAM_FUNCTION(lambda _: th.set_flush_denormal(mode)), None, threads, 0)
 
 
 @contextmanager
@@ -42,7 +96,8 @@ def flush_denormal(enabled: bool = True) -> Iterator[None]:
     x86 CPUs compute on subnormal floats 10-100 times slower than on normal ones; weight decay drives unused weights
     toward zero through the subnormal range, and training then slows several-fold after a few thousand steps.
     Flushing changes only values below 1.2e-38, far under float32's resolution of the weights and activations they
-    are added to. CUDA devices are unaffected either way.
+    are added to. CUDA devices are unaffected either way. The mode is set on every thread torch computes on
+    (:func:`set_flush_denormal`).
 
     :param enabled: flush inside the block (False: leave the mode as it is)
     """
@@ -50,11 +105,11 @@ def flush_denormal(enabled: bool = True) -> Iterator[None]:
         yield
         return
     previous = denormals_flushed()
-    th.set_flush_denormal(True)
+    set_flush_denormal(True)
     try:
         yield
     finally:
-        th.set_flush_denormal(previous)
+        set_flush_denormal(previous)
 
 
 @contextmanager
