@@ -19,7 +19,9 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
     The arithmetic, with the rates of :data:`RATES` (gradient steps per second, one torch thread, 400-300
     networks, batch 100, measured on the project's 2-core machine): BCQ 22.7, offline DDPG 66.8, DQN 87, BC 296,
     VAE-BC 64, together 0.0895 s per iteration for the five; the behavioural DDPG 65 env steps per second (its own
-    training included). With S seeds and I iterations:
+    training included). (Re-measured on 2026-12-16, on the Intel machine the project now runs on: BCQ 22.2, offline
+    DDPG 51.6, DQN 127, BC 200, VAE-BC 104, together 0.0873 s, within 3% of the arithmetic below.) With S seeds and
+    I iterations:
 
     - offline settings (fixed, imitation, noisy): 3 x S x I x 0.0895 s;
     - concurrent: each cell also runs its own behavioural DDPG, S x I x (0.0895 + 5/65) = S x I x 0.166 s;
@@ -63,18 +65,19 @@ PAPER_TRUE_VALUE_PAIRS = 100
 PAPER_SEEDS = 5
 
 RATES: dict[str, float] = {
-    # Gradient steps per second, one torch thread, 400-300 networks, batch 100, Hopper-v5. bcq, offline_ddpg, bc:
-    # docs/benchmarks.md (quiet machine, commit c95739b); the others were measured while other work shared the cores.
-    "bcq": 22.7,
-    "offline_ddpg": 66.8,
+    # Gradient steps per second, one torch thread, 400-300 networks, batch 100, Hopper-v5, subnormals flushed:
+    # docs/benchmarks.md, 2026-12-16 (commit 151841b, the 2-core Intel Xeon, idle). offline_td3 and offline_sac
+    # were measured earlier, while other work shared the cores.
+    "bcq": 22.2,
+    "offline_ddpg": 51.6,
     "offline_td3": 35.0,
     "offline_sac": 25.0,
-    "dqn_discretized": 87.0,
-    "bc": 296.0,
-    "vae_bc": 64.0,
-    # The author's early code (sfujim/BCQ 115f77d, sb3_bcq.experiments.author_code): a first guess from the
-    # 62 it/s measured on two threads; re-measured by benchmarks/bench_training.py.
-    "author_bcq": 30.0,
+    "dqn_discretized": 126.9,
+    "bc": 200.2,
+    "vae_bc": 103.8,
+    # The author's early code (sfujim/BCQ 115f77d, sb3_bcq.experiments.author_code): 19.3 steps/s measured on two
+    # threads (docs/benchmarks.md, same run); one thread is not measured, and its rate taken as ours scales (0.9x).
+    "author_bcq": 17.4,
     # Behavioural DDPG (Appendix D's, Hopper-v5): env steps per second, its own training included
     # (benchmarks/bench_datasets.py, README's dataset timings).
     "behavioral": 65.0,
