@@ -342,6 +342,10 @@ def test_predict_is_vectorised_and_in_env_units(pendulum_buffer):
     model.predict(obs, deterministic=False)
     handle.remove()
     assert seen == [7 * 100]
+    # Eq. 9 as the paper acts: fresh latents at every call, so two stochastic calls differ (the fixed-latent policy
+    # repeats itself); a stochastic call that used the fixed latents gives the deterministic action.
+    first, second = (model.predict(obs, deterministic=False)[0] for _ in range(2))
+    assert not np.array_equal(first, second) and not np.array_equal(first, actions)
 
 
 def test_predict_picks_the_best_scored_candidate(pendulum_buffer):
