@@ -46,7 +46,7 @@ from sb3_bcq.common.envs import scale_action, unscale_action
 from sb3_bcq.common.files import atomic_path, read_json, write_json
 from sb3_bcq.datasets import load_dataset, make_noisy_expert, train_behavioral
 from sb3_bcq.evaluate import TrueValues, true_values
-from sb3_bcq.evaluation import FQE, load_model
+from sb3_bcq.evaluation import FQE, load_model, value_bounds
 
 # Per env: behavioural DDPG env steps, dataset transitions, BC gradient steps, FQE gradient steps, rollout horizon
 # without time limit (γ^horizon of the value is cut off: 0.0066 at 500 steps, 4e-5 at 1000).
@@ -231,9 +231,8 @@ def _spearman(a: dict[str, float], b: dict[str, float]) -> float:
 
 
 def _bounds(folder: pathlib.Path, gamma: float) -> tuple[float, float]:
-    """The discounted returns the dataset's rewards can add up to (``FQEEstimate.value_bounds``)."""
-    rewards = load_dataset(folder / "data", verify=False).buffer.rewards
-    return min(float(rewards.min()), 0.0) / (1 - gamma), max(float(rewards.max()), 0.0) / (1 - gamma)
+    """:func:`sb3_bcq.evaluation.value_bounds` of the env's dataset."""
+    return value_bounds(load_dataset(folder / "data", verify=False).buffer.rewards, gamma)
 
 
 def table(out: pathlib.Path, envs: list[str]) -> str:

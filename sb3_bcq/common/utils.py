@@ -6,6 +6,7 @@ import ctypes
 import functools
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import torch as th
 from torch import nn
@@ -59,7 +60,9 @@ def _openmp_runtime() -> ctypes.CDLL | None:
         # is the one whose threads run the kernels.
         with open("/proc/self/maps") as maps:
             paths = {line.split()[-1] for line in maps if "libgomp" in line}
-        library = ctypes.CDLL(sorted(paths)[0]) if paths else None
+        # torch's own copy first, should another libgomp be mapped too.
+        ranked = sorted(paths, key=lambda path: (not path.startswith(str(Path(th.__file__).parent)), path))
+        library = ctypes.CDLL(ranked[0]) if ranked else None
         if library is not None:
             library.GOMP_parallel.argtypes = [_TEAM_FUNCTION, ctypes.c_void_p, ctypes.c_uint, ctypes.c_uint]
             library.GOMP_parallel.restype = None

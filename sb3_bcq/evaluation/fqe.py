@@ -47,6 +47,20 @@ def episode_starts(buffer: ReplayBuffer) -> np.ndarray:
     return np.flatnonzero(after_end.reshape(-1))
 
 
+def value_bounds(rewards: np.ndarray, gamma: float) -> tuple[float, float]:
+    """
+    The least and greatest discounted return that ``rewards`` can add up to at discount ``gamma``:
+    (min(r_min, 0), max(r_max, 0)) / (1 - γ). Episodes may end at any step, so a return can be a partial sum, and 0
+    is inside.
+
+    :param rewards: a dataset's rewards
+    :param gamma: the discount
+    :return: (low, high)
+    """
+    horizon = 1.0 / (1.0 - gamma)
+    return min(float(np.min(rewards)), 0.0) * horizon, max(float(np.max(rewards)), 0.0) * horizon
+
+
 @dataclass(frozen=True)
 class FQEEstimate:
     """
@@ -364,10 +378,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         rows = self._all_rows(dataset)
         obs = th.cat([chunk.observations for chunk in rows]).cpu().numpy()
         actions = th.cat([chunk.actions for chunk in rows]).cpu().numpy()
-        rewards = th.cat([chunk.rewards for chunk in rows])
-        # Episodes may end at any step, so a return can also be a partial sum: 0 is inside the bounds.
-        horizon = 1.0 / (1.0 - float(self.gamma))
-        bounds = (min(float(rewards.min()), 0.0) * horizon, max(float(rewards.max()), 0.0) * horizon)
+        rewards = th.cat([chunk.rewards for chunk in rows]).cpu().numpy()
         starts = episode_starts(self.replay_buffer)
         initial = self.q_values(obs[starts])
         pairs = self.q_values(obs, actions)
@@ -378,7 +389,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
             state_action_value=float(pairs.mean()),
             n_pairs=len(pairs),
             gamma=float(self.gamma),
-            value_bounds=bounds,
+            value_bounds=value_bounds(rewards, float(self.gamma)),
         )
 
     # --- Saving -----------------------------------------------------------------------------------------------------
