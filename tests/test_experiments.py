@@ -657,3 +657,12 @@ def test_the_authors_code_runs_as_a_grid_task_under_the_protocol(tmp_path: pathl
         from sb3_bcq.experiments.task import _run_author_code
 
         _run_author_code(run, task.params, tmp_path / "grid")
+
+
+def test_a_variant_keeps_one_colour_in_every_panel():
+    """Agents outside the named colours (a grid's variants) get a spare colour once, then keep it."""
+    from sb3_bcq.experiments.figures import _NAMED, COLORS, agent_color
+
+    first, second = agent_color("test_variant_a"), agent_color("test_variant_b")
+    assert first != second and {first, second}.isdisjoint(COLORS[name] for name in _NAMED)
+    assert agent_color("test_variant_a") == first and agent_color("bcq") == COLORS["bcq"]

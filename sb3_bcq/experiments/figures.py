@@ -53,7 +53,20 @@ COLORS = {
     "author_bcq": "tab:pink",
     BEHAVIORAL: "black",
 }
+_NAMED = frozenset(COLORS)
+# Colours for agents outside COLORS (a grid's variants), in order of first use: the same agent keeps its colour in
+# every panel of a figure, and none repeats a named agent's.
+SPARE_COLORS = ("tab:olive", "tab:gray", "gold", "navy", "teal", "maroon")
 LOG_SPAN = 100.0  # two decades
+
+
+def agent_color(agent: str) -> str:
+    """The colour of ``agent``'s lines: its own in :data:`COLORS`, else the next spare one, kept from then on."""
+    if agent not in COLORS:
+        spare = [color for color in SPARE_COLORS if color not in COLORS.values()]
+        COLORS[agent] = spare[len([a for a in COLORS if a not in _NAMED]) % len(spare)]
+    return COLORS[agent]
+
 
 FIGURES: dict[str, dict[str, Any]] = {
     "figure2": {
@@ -366,7 +379,7 @@ def _plot_returns(ax: Any, panel: PanelResults, algorithms: Sequence[str], style
         curves = panel.returns.get(agent) or []
         if not curves:
             continue
-        color, label = COLORS.get(agent), LABELS.get(agent, agent)
+        color, label = agent_color(agent), LABELS.get(agent, agent)
         x, ys = _stack(curves, "timesteps", "returns")
         mean = ys.mean(axis=0)
         if style == "band":
@@ -386,7 +399,7 @@ def _plot_values(ax: Any, panel: PanelResults, algorithms: Sequence[str]) -> Non
     for agent in [*algorithms, BEHAVIORAL]:
         curves = panel.values.get(agent) or []
         estimated = [curve for curve in curves if curve.timesteps.size]
-        color, label = COLORS.get(agent), LABELS.get(agent, agent)
+        color, label = agent_color(agent), LABELS.get(agent, agent)
         if estimated:
             for curve in estimated:
                 ax.plot(curve.timesteps, curve.q_mean, color=color, linewidth=0.6, alpha=0.5)
