@@ -63,8 +63,8 @@ LOG_SPAN = 100.0  # two decades
 def agent_color(agent: str) -> str:
     """The colour of ``agent``'s lines: its own in :data:`COLORS`, else the next spare one, kept from then on."""
     if agent not in COLORS:
-        spare = [color for color in SPARE_COLORS if color not in COLORS.values()]
-        COLORS[agent] = spare[len([a for a in COLORS if a not in _NAMED]) % len(spare)]
+        free = [color for color in SPARE_COLORS if color not in COLORS.values()]
+        COLORS[agent] = free[0] if free else SPARE_COLORS[len(COLORS) % len(SPARE_COLORS)]
     return COLORS[agent]
 
 
