@@ -240,8 +240,28 @@ def test_no_env_takes_spaces_from_a_dataset_folder(cls, pendulum_buffer, tmp_pat
 def test_non_finite_loss_stops_training(cls, pendulum_buffer):
     pendulum_buffer.rewards[:] = 3e38  # finite, but its square is not
     model = make(cls, pendulum_buffer)
-    with pytest.raises(FloatingPointError, match=r"critic_loss.*non-finite.* gradient step 1\b"):
+    with pytest.raises(FloatingPointError, match=rf"^{cls.__name__}: .*critic_loss.*non-finite.* gradient step 1\b"):
         model.learn(5)
+
+
+@pytest.mark.parametrize(
+    ("cls", "loss_method", "name"),
+    [(BC, "bc_loss", "actor_loss"), (VAEBC, "vae_loss", "vae_loss"), (DiscretizedDQN, "dqn_loss", "critic_loss")],
+)
+def test_a_non_finite_loss_is_named_by_its_logger_key(cls, loss_method, name, pendulum_buffer):
+    """The error names the algorithm and the loss as train/ logs it, so that the user knows which update diverged."""
+    model = make(cls, pendulum_buffer)
+    original = getattr(model, loss_method)
+
+    def diverging(*args):
+        out = original(*args)
+        return (out[0] * np.nan, *out[1:]) if isinstance(out, tuple) else out * np.nan
+
+    setattr(model, loss_method, diverging)
+    with pytest.raises(
+        FloatingPointError, match=rf"^{cls.__name__}: {name} became non-finite \(nan\) at gradient step 1;"
+    ):
+        model.learn(3)
 
 
 # --- offline DDPG, TD3, SAC: SB3's own update on the dataset ---------------------------------------------------------

@@ -348,16 +348,20 @@ def test_predict_is_vectorised_and_in_env_units(pendulum_buffer):
     assert not np.array_equal(first, second) and not np.array_equal(first, actions)
 
 
-def test_predict_picks_the_best_scored_candidate(pendulum_buffer):
-    model = make_model(pendulum_buffer)
-    obs = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(3)]))
+@pytest.mark.parametrize(("data", "env"), [("pendulum_buffer", "Pendulum-v1"), ("hopper_shaped_buffer", "Hopper-v5")])
+def test_predict_picks_the_best_scored_candidate(data, env, request):
+    """Eq. 9 state by state: each state's own candidates, scored by Q, the best one returned whole (every dimension)."""
+    model = make_model(request.getfixturevalue(data), env=env)
+    obs = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(3)]), dtype=th.float32)
+    latents = model.policy.fixed_latents
     with th.no_grad():
-        chosen = model.policy.select_action(obs, model.policy.fixed_latents)
-        states = obs.repeat_interleave(100, dim=0)
-        candidates = model.actor(states, model.vae.decode(states, model.policy.fixed_latents.repeat(3, 1)))
-        scores = model.critic(states, candidates)[0].view(3, 100)
-        best = candidates.view(3, 100, 1)[th.arange(3), scores.argmax(dim=1)]
-    assert th.allclose(chosen, best)
+        chosen = model.policy.select_action(obs, latents)
+        for i in range(3):
+            states = obs[i].expand(len(latents), -1)
+            candidates = model.actor(states, model.vae.decode(states, latents))
+            best = candidates[model.critic(states, candidates)[0].argmax()]
+            assert th.allclose(chosen[i], best, atol=1e-6)
+    assert chosen.shape == (3, *model.action_space.shape)
 
 
 def test_evaluate_policy_on_a_vec_env(pendulum_buffer):
