@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import os
+from collections.abc import Iterable, Iterator
 
 import gymnasium as gym
 import numpy as np
@@ -92,6 +93,19 @@ def pendulum_buffer(pendulum_buffer_master: ReplayBuffer) -> ReplayBuffer:
 @pytest.fixture
 def pendulum_env() -> gym.Env:
     return gym.make("Pendulum-v1")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _sb3_log_folder(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    # SB3's learn() makes a logger folder under the system's temporary directory unless $SB3_LOGDIR names one:
+    # keep the suite's inside pytest's own temporary tree, which pytest prunes.
+    previous = os.environ.get("SB3_LOGDIR")
+    os.environ["SB3_LOGDIR"] = str(tmp_path_factory.mktemp("sb3_logs"))
+    yield
+    if previous is None:
+        del os.environ["SB3_LOGDIR"]
+    else:
+        os.environ["SB3_LOGDIR"] = previous
 
 
 @pytest.fixture(autouse=True)

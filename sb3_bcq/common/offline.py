@@ -20,7 +20,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common import utils
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.type_aliases import MaybeCallback
 
 from sb3_bcq.common.buffers import (
@@ -248,9 +248,10 @@ class OfflineAlgorithm:
 
     def _ensure_logger(self) -> None:
         # train() may be called from outside learn() (the concurrent setting): give it a logger that keeps the
-        # records without writing anywhere, unless the user set one.
+        # records without writing anywhere (SB3's configure() would make an empty temporary folder at each call),
+        # unless the user set one.
         if not hasattr(self, "_logger"):
-            self.set_logger(configure(folder=None, format_strings=[]))  # type: ignore[attr-defined]
+            self.set_logger(Logger(folder=None, output_formats=[]))  # type: ignore[attr-defined]
 
     def _optimize(self, name: str, optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
         """
