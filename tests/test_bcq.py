@@ -397,6 +397,31 @@ def test_seeded_runs_are_reproducible(pendulum_buffer):
     assert not all(th.equal(a[k], c[k]) for k in a)
 
 
+@pytest.mark.parametrize(
+    ("variant", "method", "key"),
+    [
+        ("value", "vae_loss", "vae_loss"),
+        ("value", "critic_loss", "critic_loss"),
+        ("value", "perturbation_loss", "actor_loss"),
+        ("value", "value_loss", "value_loss"),
+        ("clipped_double_q", "vae_loss", "vae_loss"),
+        ("clipped_double_q", "critic_loss", "critic_loss"),
+        ("clipped_double_q", "perturbation_loss", "actor_loss"),
+    ],
+)
+def test_a_non_finite_loss_is_named_by_its_logger_key(variant, method, key, pendulum_buffer):
+    model = make_model(pendulum_buffer, variant=variant)
+    original = getattr(model, method)
+
+    def diverging(*args):
+        out = original(*args)
+        return (out[0] * np.nan, *out[1:]) if isinstance(out, tuple) else out * np.nan
+
+    setattr(model, method, diverging)
+    with pytest.raises(FloatingPointError, match=rf"^BCQ: {key} became non-finite \(nan\) at gradient step 1;"):
+        model.learn(3)
+
+
 def test_non_finite_loss_stops_training_before_the_step(pendulum_buffer):
     pendulum_buffer.rewards[:] = 3e38  # finite, but its square is not
     model = make_model(pendulum_buffer)

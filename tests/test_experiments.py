@@ -20,6 +20,7 @@ from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_bcq import BC, BCQ, VAEBC, DiscretizedDQN, OfflineDDPG
+from sb3_bcq.common.evaluation import ReferenceScores
 from sb3_bcq.datasets import OfflineLearner, make_random, run_concurrent
 from sb3_bcq.datasets.behavioral import PaperDDPGPolicy
 from sb3_bcq.datasets.io import load_dataset
@@ -442,6 +443,9 @@ def test_plotting_a_finished_grid_writes_the_figures(finished_grid: pathlib.Path
     returns_table = text.split("Final value estimate")[0]
     rows = {line.split("|")[1].strip(): line for line in returns_table.splitlines() if line.startswith("| ")}
     assert "(1)" in rows["BCQ"] and "(1)" in rows["DDPG"] and "(1)" in rows["Behavioral (batch; concurrent: agent)"]
+    # One seed: its IQM is its return, with no interval.
+    final = float(np.load(finished_grid / "runs/Pendulum-v1/random/bcq/seed_0/evaluations.npz")["results"][-1].mean())
+    assert f"(1); IQM {final:.1f} [–]" in rows["BCQ"]
     # Each trial apart: its every evaluation, its batch's return, its final value against its final true value.
     run = finished_grid / "runs/Pendulum-v1/random/bcq/seed_0"
     evaluations = np.load(run / "evaluations.npz")["results"].mean(axis=1)
@@ -468,6 +472,59 @@ def test_value_axes_turn_logarithmic_when_values_diverge() -> None:
     assert figures.value_scale([np.array([300.0, 320.0, 310.0])]) == "linear"
     assert figures.value_scale([np.array([300.0, 320.0]), np.array([1e3, 1e5, 1e8])]) == "log"
     assert figures.value_scale([np.array([-5.0, -8.0, -3e4, -2e6])]) == "symlog"
+
+
+# Eight seeds whose mean (19.875), median (4.0) and IQM (4.5, the mean of the middle four: 2, 3, 5, 8) all differ;
+# with four seeds the IQM is the median, so four would not tell the two apart.
+EIGHT_SEEDS = [40.0, 2.0, 100.0, 5.0, 0.0, 8.0, 3.0, 1.0]
+
+
+def _interval(text: str) -> tuple[float, float, float]:
+    iqm, interval = text.removeprefix("IQM ").split(" [")
+    low, high = interval.removesuffix("]").split(", ")
+    return float(iqm), float(low), float(high)
+
+
+def test_the_iqm_of_a_cell_is_the_mean_of_its_middle_half_with_a_reproducible_interval() -> None:
+    middle = sorted(EIGHT_SEEDS)[2:6]
+    assert np.mean(middle) not in (np.mean(EIGHT_SEEDS), np.median(EIGHT_SEEDS))
+    state = np.random.get_state()
+    text = figures._iqm_interval(EIGHT_SEEDS)
+    iqm, low, high = _interval(text)
+    assert iqm == pytest.approx(np.mean(middle), abs=0.05)
+    assert low < iqm < high
+    assert figures._iqm_interval(EIGHT_SEEDS) == text  # the same results, the same text
+    assert np.array_equal(np.random.get_state()[1], state[1])  # NumPy's global random state is put back
+    # One seed: the IQM is that value, and no interval; no seeds: a dash, as for mean ± std.
+    assert figures._iqm_interval([-391.84]) == "IQM -391.8 [–]"
+    assert figures._iqm_interval([]) == "–" and figures._cell([]) == "–"
+
+
+def test_the_tables_show_the_iqm_beside_mean_and_std() -> None:
+    scores = ReferenceScores(0.0, 200.0)
+    steps = np.array([100, 200])
+    panel = figures.PanelResults("Pendulum-v1", "random", batch_returns=[-1200.0], batch_seeds=[0])
+    panel.returns = {
+        "bcq": [figures.Curve(k, steps, np.array([0.0, r]), scores) for k, r in enumerate(EIGHT_SEEDS)],
+        "offline_ddpg": [figures.Curve(0, steps, np.array([0.0, -500.0]))],
+    }
+    text = figures.summary_table([panel], ["bcq", "offline_ddpg", "bc"])
+    returns, normalized = text.split("Final value estimate")[0].split("Final normalised return")
+    assert f"95% stratified bootstrap CI, rliable, {figures.IQM_REPS} repetitions" in returns.splitlines()[0]
+    assert "95% stratified bootstrap CI" in normalized.splitlines()[0]
+    rows = {line.split("|")[1].strip(): line.split("|")[2].strip() for line in returns.splitlines() if "| " in line}
+    mean_std, iqm = rows["BCQ"].split("; ")
+    assert mean_std == f"{np.mean(EIGHT_SEEDS):.1f} ± {np.std(EIGHT_SEEDS):.1f} (8)"
+    assert iqm == figures._iqm_interval(EIGHT_SEEDS) and _interval(iqm)[0] == pytest.approx(4.5, abs=0.05)
+    assert rows["DDPG"] == "-500.0 ± 0.0 (1); IQM -500.0 [–]" and rows["BC"] == "–"
+    assert rows["Behavioral (batch; concurrent: agent)"] == "-1200.0 ± 0.0 (1); IQM -1200.0 [–]"
+    # The normalised table: the same cells on 100 x R / 200.
+    rows = {line.split("|")[1].strip(): line.split("|")[2].strip() for line in normalized.splitlines() if "| " in line}
+    mean_std, iqm = rows["BCQ"].split("; ")
+    assert mean_std == f"{np.mean(EIGHT_SEEDS) / 2:.1f} ± {np.std(EIGHT_SEEDS) / 2:.1f} (8)"
+    iqm, low, high = _interval(iqm)
+    assert iqm == pytest.approx(2.25, abs=0.05) and low < iqm < high
+    assert "DDPG" not in rows  # its run has no reference scores
 
 
 def test_behavioural_curves_are_cut_to_the_learners_range() -> None:

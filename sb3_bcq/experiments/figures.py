@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -548,6 +549,18 @@ def plot_figure(
 # The summary table
 
 
+# The IQM's interval: rliable's 95% stratified bootstrap (percentile), with a fixed seed so that the same results
+# give the same table (every cell is resampled from that seed: a cell's text depends on its values alone). Each
+# repetition is one call of scipy's trim_mean, so a cell of several seeds costs 2000 of them (2-4 s on a busy
+# 2-core machine); between bootstrap seeds the interval's ends move by a few percent of the std over seeds.
+IQM_REPS = 2000
+IQM_SEED = 0
+IQM_NOTE = (
+    f"IQM: interquartile mean over seeds [95% stratified bootstrap CI, rliable, {IQM_REPS} repetitions]; "
+    "under 4 seeds the IQM is the mean, one seed has no interval [–]"
+)
+
+
 def _mean_std(values: Sequence[float]) -> str:
     if not values:
         return "–"
@@ -555,11 +568,52 @@ def _mean_std(values: Sequence[float]) -> str:
     return f"{array.mean():.1f} ± {array.std():.1f} ({array.size})"
 
 
+def _iqm_interval(values: Sequence[float]) -> str:
+    """
+    The interquartile mean over seeds (rliable's ``aggregate_iqm``, the mean of the middle half: a 25% trimmed
+    mean, which trims nothing under 4 seeds) and its 95% stratified bootstrap interval (``get_interval_estimates``,
+    the seeds as runs of one task), e.g. ``IQM 1200.1 [1100.0, 1300.2]``; one seed: ``IQM 1234.5 [–]``.
+    """
+    if not values:
+        return "–"
+    # The plots extra, imported only for a table: the rest of the experiments run without rliable.
+    from rliable import library, metrics
+
+    scores = np.asarray(values, dtype=np.float64).reshape(-1, 1)  # runs x tasks
+
+    def iqm(runs: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(runs)])
+
+    if scores.shape[0] == 1:  # a bootstrap of one run is that run: a zero-width interval that says nothing
+        return f"IQM {iqm(scores)[0]:.1f} [–]"
+    # rliable 1.2.0's StratifiedBootstrap draws from NumPy's global RandomState, not from the random_state it is
+    # given (which it only hands to arch): seed the global one for the call, and put it back after.
+    state = np.random.get_state()
+    np.random.seed(IQM_SEED)
+    try:
+        with warnings.catch_warnings():
+            # arch deprecates random_state= for generator=, which rliable does not pass.
+            warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+            point, interval = library.get_interval_estimates(
+                {"cell": scores}, iqm, reps=IQM_REPS, random_state=np.random.RandomState(IQM_SEED)
+            )
+    finally:
+        np.random.set_state(state)
+    low, high = np.asarray(interval["cell"], dtype=np.float64).ravel()
+    return f"IQM {point['cell'][0]:.1f} [{low:.1f}, {high:.1f}]"
+
+
+def _cell(values: Sequence[float]) -> str:
+    """A final-return cell: mean ± std (seeds) and the IQM with its interval, or ``–`` without seeds."""
+    return f"{_mean_std(values)}; {_iqm_interval(values)}" if values else "–"
+
+
 def summary_table(panels: list[PanelResults], algorithms: Sequence[str]) -> str:
     """
     Markdown tables: the final return of each algorithm in each panel (mean ± std over seeds, seeds in
-    parentheses) beside the behavioural return (the batch's average episode return; in the concurrent setting, the
-    behavioural agent's final evaluation), and the final value estimate beside the final true value.
+    parentheses, then the IQM over seeds with its 95% stratified bootstrap interval) beside the behavioural return
+    (the batch's average episode return; in the concurrent setting, the behavioural agent's final evaluation), and
+    the final value estimate beside the final true value.
 
     :param panels: the columns
     :param algorithms: the rows
@@ -567,16 +621,16 @@ def summary_table(panels: list[PanelResults], algorithms: Sequence[str]) -> str:
     """
     header = "| | " + " | ".join(f"{p.env_id} {SETTING_TITLES.get(p.setting, p.setting)}" for p in panels) + " |"
     rule = "|---|" + "---|" * len(panels)
-    lines = ["Final average return, mean ± std over seeds (number of seeds).", "", header, rule]
+    lines = [f"Final average return, mean ± std over seeds (number of seeds); {IQM_NOTE}.", "", header, rule]
     for algo in algorithms:
-        cells = [_mean_std([float(curve.returns[-1]) for curve in p.returns.get(algo, [])]) for p in panels]
+        cells = [_cell([float(curve.returns[-1]) for curve in p.returns.get(algo, [])]) for p in panels]
         lines.append(f"| {LABELS.get(algo, algo)} | " + " | ".join(cells) + " |")
     behavioral = []
     for p in panels:
         if p.setting == "concurrent":
-            behavioral.append(_mean_std([float(curve.returns[-1]) for curve in p.returns.get(BEHAVIORAL, [])]))
+            behavioral.append(_cell([float(curve.returns[-1]) for curve in p.returns.get(BEHAVIORAL, [])]))
         else:
-            behavioral.append(_mean_std(p.batch_returns))
+            behavioral.append(_cell(p.batch_returns))
     lines.append("| Behavioral (batch; concurrent: agent) | " + " | ".join(behavioral) + " |")
     lines += _normalized_table(panels, algorithms, header, rule)
     lines += ["", "Final value estimate / final true value, means over seeds.", "", header, rule]
@@ -610,13 +664,15 @@ def _normalized_table(panels: list[PanelResults], algorithms: Sequence[str], hea
         ]
 
     rows = [
-        (algo, [_mean_std(normalized(p.returns.get(algo, []))) for p in panels])
+        (algo, [_cell(normalized(p.returns.get(algo, []))) for p in panels])
         for algo in algorithms
         if any(normalized(p.returns.get(algo, [])) for p in panels)
     ]
     if not rows:
         return []
-    title = "Final normalised return (100: the expert's reference score, 0: random), mean ± std over seeds."
+    title = (
+        f"Final normalised return (100: the expert's reference score, 0: random), mean ± std over seeds; {IQM_NOTE}."
+    )
     lines = ["", title, "", header, rule]
     return lines + [f"| {LABELS.get(algo, algo)} | " + " | ".join(cells) + " |" for algo, cells in rows]
 
