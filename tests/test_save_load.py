@@ -112,6 +112,31 @@ def test_policy_saved_alone_reloads(pendulum_buffer, tmp_path):
     assert np.array_equal(model.predict(obs, deterministic=True)[0], policy.predict(obs, deterministic=True)[0])
 
 
+def test_a_policy_saved_alone_keeps_every_setting(pendulum_buffer, tmp_path):
+    """Every constructor setting survives policy.save/load, not only those that shape a weight."""
+    from sb3_bcq.bcq import BCQPolicy
+
+    settings = {
+        "variant": "clipped_double_q",
+        "net_arch": [16, 16],
+        "vae_net_arch": [24, 24],
+        "activation_fn": th.nn.Tanh,
+        "latent_dim": 3,
+        "latent_clip": 0.3,
+        "log_std_bounds": (-3.0, 10.0),
+        "phi": 0.1,
+        "n_action_samples": 7,
+        "vae_weight_decay": 1e-3,
+    }
+    kwargs = {key: value for key, value in settings.items() if key != "variant"}
+    model = BCQ("MlpPolicy", "Pendulum-v1", pendulum_buffer, variant="clipped_double_q", policy_kwargs=kwargs, seed=0)
+    model.learn(2)
+    model.policy.save(tmp_path / "policy.pth")
+    policy = BCQPolicy.load(tmp_path / "policy.pth")
+    assert {name: getattr(policy, name) for name in settings} == settings
+    assert policy.vae.optimizer.param_groups[0]["weight_decay"] == 1e-3
+
+
 def test_damaged_foreign_and_other_algorithms_model_files_are_refused_by_name(pendulum_buffer, tmp_path):
     model = trained(pendulum_buffer, steps=2)
     model.save(tmp_path / "bcq.zip")
