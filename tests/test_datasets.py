@@ -20,6 +20,8 @@ from stable_baselines3.td3.policies import TD3Policy
 from sb3_bcq import BCQ
 from sb3_bcq.algorithms import offline_algorithms
 from sb3_bcq.common.buffers import NPZ_NAME, PICKLE_NAME, DatasetError, load_buffer, load_npz
+from sb3_bcq.common.envs import make_eval_env
+from sb3_bcq.common.evaluation import evaluate
 from sb3_bcq.common.utils import denormals_flushed
 from sb3_bcq.datasets import (
     LateActionCritic,
@@ -39,9 +41,11 @@ from sb3_bcq.datasets import (
     run_concurrent,
     train_behavioral,
     train_experts,
+    training,
 )
 from sb3_bcq.datasets.__main__ import build_parser, main
 from sb3_bcq.datasets.io import building, episode_statistics
+from sb3_bcq.datasets.training import BehavioralResult
 
 SMALL = [32, 32]
 FIXED = {"env_id": "InvertedPendulum-v5", "steps": 400, "learning_starts": 100, "net_arch": SMALL, "seed": 3}
@@ -272,6 +276,9 @@ def test_behavioral_zip_records_its_env_and_evaluation(pendulum_expert: pathlib.
     sidecar = json.loads(pendulum_expert.with_suffix(".json").read_text())
     assert sidecar["steps"] == 400 and len(sidecar["evaluation"]["returns"]) == 1
     assert not pendulum_expert.with_name(pendulum_expert.name + ".partial").exists()
+    # The paper's selection: the final model, and no setting of the best-checkpoint option in its settings.
+    assert sidecar["selection"] == {"kind": "final", "step": 400}
+    assert not {"keep_best", "eval_freq", "n_eval_episodes"} & set(sidecar["settings"])
 
 
 def test_imitation_actions_are_the_experts_deterministic_actions(
@@ -509,6 +516,210 @@ def test_experts_keep_the_best_seeds(workdir: pathlib.Path) -> None:
 
 
 # ----------------------------------------------------------------------------------------------------------------
+# Keeping the best checkpoint (keep_best)
+
+KEEP_BEST = {
+    "seed": 1,
+    "learning_starts": 100,
+    "net_arch": SMALL,
+    "n_eval_episodes": 2,
+    "progress_bar": False,
+    "keep_best": True,
+    "eval_freq": 100,
+}
+
+
+class _Snapshots(BaseCallback):
+    """The policy's parameters at every ``every`` env steps, as the evaluations see them, and at the end."""
+
+    def __init__(self, every: int) -> None:
+        super().__init__()
+        self.every = every
+        self.params: dict[int, dict[str, th.Tensor]] = {}
+
+    def _copy(self) -> dict[str, th.Tensor]:
+        return {name: value.detach().clone() for name, value in self.model.policy.state_dict().items()}
+
+    def _on_step(self) -> bool:
+        if self.model.num_timesteps % self.every == 0:
+            self.params[int(self.model.num_timesteps)] = self._copy()
+        return True
+
+    def _on_training_end(self) -> None:
+        self.params[-1] = self._copy()
+
+
+def _policy_params(path: pathlib.Path) -> dict[str, th.Tensor]:
+    return DDPG.load(path, buffer_size=1).policy.state_dict()
+
+
+def _same_params(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> bool:
+    return a.keys() == b.keys() and all(th.equal(a[name], b[name]) for name in a)
+
+
+def _without_file(record: dict) -> dict:
+    return {key: value for key, value in record.items() if key not in ("file", "sha256")}
+
+
+@pytest.fixture(scope="module")
+def best_run(workdir: pathlib.Path) -> pathlib.Path:
+    """An uninterrupted keep_best run, checkpointed: evaluations at 100, 200, 300 and the final model's at 400."""
+    out = workdir / "best" / "uninterrupted.zip"
+    train_behavioral("Pendulum-v1", 400, out, checkpoint_freq=100, **KEEP_BEST)
+    return out
+
+
+# Scripted scores, so that the kept model is not the final one: 300 scores best, 200 ties 100 (the earlier stays),
+# the final model scores below 300.
+SCRIPTED_SCORES = {100: -900.0, 200: -900.0, 300: -500.0, 400: -700.0}
+
+
+def _scripted(kill_at: int | None = None):
+    """``evaluate`` with the mean return of ``SCRIPTED_SCORES``, killing the run at the evaluation of ``kill_at``."""
+
+    def scripted(model, env, n_eval_episodes, seed):
+        if kill_at is not None and model.num_timesteps >= kill_at:
+            raise KeyboardInterrupt("simulated kill")
+        result = evaluate(model, env, n_eval_episodes, seed)
+        return {**result, "mean_return": SCRIPTED_SCORES[int(model.num_timesteps)]}
+
+    return scripted
+
+
+@pytest.fixture(scope="module")
+def scripted_run(workdir: pathlib.Path) -> tuple[pathlib.Path, BehavioralResult, _Snapshots]:
+    snapshots = _Snapshots(100)
+    out = workdir / "best" / "scripted.zip"
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(training, "evaluate", _scripted())
+        result = train_behavioral("Pendulum-v1", 400, out, checkpoint_freq=100, callback=snapshots, **KEEP_BEST)
+    return out, result, snapshots
+
+
+def test_keep_best_saves_the_best_evaluated_model(
+    scripted_run: tuple[pathlib.Path, BehavioralResult, _Snapshots],
+) -> None:
+    out, result, snapshots = scripted_run
+    record = json.loads(out.with_suffix(".json").read_text())
+    selection = record["selection"]
+    assert selection["kind"] == "best of periodic evaluations" and selection["eval_freq"] == 100
+    assert selection["step"] == 300 and selection["mean_return"] == -500.0
+    assert record["evaluation"]["mean_return"] == -500.0
+    history = [(entry["step"], entry["mean_return"]) for entry in selection["evaluations"]]
+    assert history == sorted(SCRIPTED_SCORES.items())
+    assert selection["final"]["step"] == 400 and selection["final"]["mean_return"] == -700.0
+    assert record["steps"] == 400 and record["settings"]["keep_best"] is True and record["settings"]["eval_freq"] == 100
+    # The saved model is the model of step 300 (trained once more by the end), its provenance inside it too.
+    saved = _policy_params(out)
+    assert _same_params(saved, snapshots.params[300]) and not _same_params(saved, snapshots.params[-1])
+    assert _same_params(result.model.policy.state_dict(), saved)
+    assert DDPG.load(out, buffer_size=1).behavioral_provenance == _without_file(record)
+    assert result.selection == selection and result.evaluation["mean_return"] == -500.0
+    assert not out.with_name(out.name + ".partial").exists()
+    # The returns recorded are step 300's real ones (only their mean is scripted): the saved model replays them.
+    again = evaluate(DDPG.load(out, buffer_size=1), make_eval_env("Pendulum-v1"), 2, 1 + 100)
+    assert again["returns"] == record["evaluation"]["returns"]
+
+
+def test_keep_best_record_and_kept_model(best_run: pathlib.Path, pendulum_expert: pathlib.Path) -> None:
+    record = json.loads(best_run.with_suffix(".json").read_text())
+    selection = record["selection"]
+    history = selection["evaluations"]
+    assert [entry["step"] for entry in history] == [100, 200, 300, 400]
+    best = max(history, key=lambda entry: entry["mean_return"])  # the first of equals, as the run keeps
+    assert selection["step"] == best["step"] and selection["mean_return"] == best["mean_return"]
+    assert history[-1]["mean_return"] == selection["final"]["mean_return"]
+    # Scores compare: re-evaluating the saved model as the run did gives its recorded evaluation.
+    again = evaluate(DDPG.load(best_run, buffer_size=1), make_eval_env("Pendulum-v1"), 2, 1 + 100)
+    assert again == {key: record["evaluation"][key] for key in again}
+    assert not best_run.with_name(best_run.name + ".partial").exists()
+
+
+def test_keep_best_off_changes_nothing(workdir: pathlib.Path, best_run: pathlib.Path) -> None:
+    settings = {key: value for key, value in KEEP_BEST.items() if key not in ("keep_best", "eval_freq")}
+    out = workdir / "best" / "final.zip"
+    result = train_behavioral("Pendulum-v1", 400, out, checkpoint_freq=100, **settings)
+    record = json.loads(out.with_suffix(".json").read_text())
+    kept = json.loads(best_run.with_suffix(".json").read_text())
+    assert record["selection"] == {"kind": "final", "step": 400} == result.selection
+    assert set(kept) == set(record) and set(kept["settings"]) - set(record["settings"]) == {
+        "keep_best",
+        "eval_freq",
+        "n_eval_episodes",
+    }
+    # The evaluations do not change the training: the final model is the keep_best run's final model.
+    final = {key: value for key, value in kept["selection"]["final"].items() if key != "step"}
+    assert record["evaluation"] == final
+    assert sorted(path.name for path in out.parent.glob("final*")) == ["final.json", "final.zip"]
+
+
+def test_keep_best_survives_an_interruption(workdir: pathlib.Path, best_run: pathlib.Path) -> None:
+    out = workdir / "best" / "interrupted.zip"
+    with pytest.raises(KeyboardInterrupt):
+        train_behavioral("Pendulum-v1", 400, out, checkpoint_freq=100, callback=_Interrupt(250), **KEEP_BEST)
+    checkpoint = out.with_name(out.name + ".partial") / "checkpoint"
+    state = json.loads((checkpoint / "state.json").read_text())
+    assert state["num_timesteps"] == 200 and (checkpoint / "best_model.zip").is_file()
+    assert [entry["step"] for entry in state["extra"]["history"]] == [100, 200]
+    with pytest.raises(ValueError, match="eval_freq"):
+        train_behavioral("Pendulum-v1", 400, out, checkpoint_freq=100, **{**KEEP_BEST, "eval_freq": 50})
+    train_behavioral("Pendulum-v1", 400, out, checkpoint_freq=100, **KEEP_BEST)
+    record = json.loads(out.with_suffix(".json").read_text())
+    uninterrupted = json.loads(best_run.with_suffix(".json").read_text())
+    history = record["selection"]["evaluations"]
+    # The evaluations up to the checkpoint are the uninterrupted run's, the later ones made once, after resuming.
+    assert history[:2] == uninterrupted["selection"]["evaluations"][:2] and record["resumed_at"] == [200]
+    assert [entry["step"] for entry in history] == [100, 200, 300, 400]
+    best = max(history, key=lambda entry: entry["mean_return"])
+    assert record["selection"]["step"] == best["step"] and record["evaluation"]["mean_return"] == best["mean_return"]
+    again = evaluate(DDPG.load(out, buffer_size=1), make_eval_env("Pendulum-v1"), 2, 1 + 100)
+    assert again["mean_return"] == record["evaluation"]["mean_return"]
+
+
+def test_keep_best_resumed_after_training_is_the_uninterrupted_run(
+    workdir: pathlib.Path,
+    scripted_run: tuple[pathlib.Path, BehavioralResult, _Snapshots],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Killed during the final evaluation: the resumed run trains no more, reads the kept model (step 300's) and
+    # the evaluations from the last checkpoint, and saves what the uninterrupted run saved.
+    out = workdir / "best" / "killed-at-the-end.zip"
+    monkeypatch.setattr(training, "evaluate", _scripted(kill_at=400))
+    with pytest.raises(KeyboardInterrupt):
+        train_behavioral("Pendulum-v1", 400, out, checkpoint_freq=100, **KEEP_BEST)
+    checkpoint = out.with_name(out.name + ".partial") / "checkpoint"
+    assert json.loads((checkpoint / "state.json").read_text())["extra"]["best_step"] == 300
+    monkeypatch.setattr(training, "evaluate", _scripted())
+    train_behavioral("Pendulum-v1", 400, out, checkpoint_freq=100, **KEEP_BEST)
+    record = json.loads(out.with_suffix(".json").read_text())
+    uninterrupted = json.loads(scripted_run[0].with_suffix(".json").read_text())
+    assert record["resumed_at"] == [400] and record["selection"] == uninterrupted["selection"]
+    assert record["evaluation"] == uninterrupted["evaluation"]
+    assert _same_params(_policy_params(out), scripted_run[2].params[300])
+
+
+def test_experts_ranked_by_their_kept_models(workdir: pathlib.Path) -> None:
+    out = workdir / "experts-kept"
+    common = {"learning_starts": 100, "net_arch": [8], "n_eval_episodes": 1, "progress_bar": False}
+    result = train_experts("Pendulum-v1", 200, out, n_seeds=2, keep=1, keep_best=True, eval_freq=100, **common)
+    index = json.loads((out / "experts.json").read_text())
+    assert index["keep_best"] is True and index["eval_freq"] == 100 and "every 100 env steps" in index["selection"]
+    for entry in result.ranking:
+        record = json.loads((out / entry["path"]).with_suffix(".json").read_text())
+        assert record["selection"]["kind"] == "best of periodic evaluations"
+        assert entry["mean_return"] == record["selection"]["mean_return"] == record["evaluation"]["mean_return"]
+        assert entry["step"] == record["selection"]["step"]
+    # A folder of experts chosen otherwise is not mixed with these.
+    (out / "experts.json").unlink()
+    with pytest.raises(ValueError, match="another selection"):
+        train_experts("Pendulum-v1", 200, out, n_seeds=2, keep=1, **common)
+    with pytest.raises(ValueError, match="every 100 steps, not the best of evaluations every 50"):
+        train_experts("Pendulum-v1", 200, out, n_seeds=2, keep=1, keep_best=True, eval_freq=50, **common)
+    again = train_experts("Pendulum-v1", 200, out, n_seeds=2, keep=1, keep_best=True, eval_freq=100, **common)
+    assert again.ranking == result.ranking
+
+
+# ----------------------------------------------------------------------------------------------------------------
 # Bad input
 
 
@@ -573,6 +784,19 @@ def test_cli_behavioral_then_noisy_expert(tmp_path: pathlib.Path, capsys: pytest
     assert main([*argv, *common]) == 0
     provenance = load_provenance(noisy)
     assert provenance["env_id"] == "Pendulum-v1" and provenance["noise"]["random_actions_taken"] == 50
+
+
+def test_cli_behavioral_keeps_the_best_checkpoint(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+    expert = tmp_path / "best.zip"
+    argv = ["behavioral", "--env", "Pendulum-v1", "--steps", "200", "--out", str(expert), "--eval-freq", "100"]
+    common = ["--learning-starts", "100", "--net-arch", "8", "--n-eval-episodes", "1", "--no-progress"]
+    with pytest.raises(SystemExit) as exit_info:
+        main([*argv, *common])
+    assert exit_info.value.code == 2 and "pass --keep-best" in capsys.readouterr().err and not expert.exists()
+    assert main([*argv, "--keep-best", *common, "--num-threads", "1"]) == 0
+    assert "kept step" in capsys.readouterr().out
+    selection = json.loads(expert.with_suffix(".json").read_text())["selection"]
+    assert selection["eval_freq"] == 100 and [entry["step"] for entry in selection["evaluations"]] == [100, 200]
 
 
 def test_cli_fixed_and_concurrent(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:

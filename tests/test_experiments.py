@@ -265,6 +265,42 @@ def test_scales_and_the_small_budget() -> None:
     hours = sum(task.estimate_s for task in tasks) / 2 / 3600
     assert 3.5 < hours < 5.0, hours
     assert estimate_seconds("train", small, "bcq") > estimate_seconds("train", small, "bc")
+    # The small scale's experts keep their best checkpoint (20 evaluations of 10 episodes); the paper's the final.
+    assert (small.expert_keep_best, small.expert_eval_freq) == (True, 5000) and not paper.expert_keep_best
+    assert estimate_seconds("expert", small) == pytest.approx(100_000 / 65 + 20 * 10 * 500 / 1000)
+    with pytest.raises(ValueError, match="expert_eval_freq"):
+        get_scale("small", {"expert_eval_freq": 0})
+
+
+def test_expert_selection_reaches_the_experts_and_only_them(
+    tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from sb3_bcq.experiments import task as task_module
+
+    settings = {**TINY_GRID, "settings": ["fixed", "concurrent", "imitation", "noisy"], "algorithms": ["bc"]}
+    keep_best = {**settings, "overrides": {"expert_keep_best": True, "expert_eval_freq": 100}}
+    tasks = {task.path: task for task in grid.plan(grid.GridSpec.from_dict(keep_best))}
+    final = {task.path: task for task in grid.plan(grid.GridSpec.from_dict(settings))}
+    experts = [path for path, task in tasks.items() if task.kind in ("expert", "experts")]
+    assert len(experts) == 3
+    for path, task in tasks.items():
+        chosen = {key: task.params.get(key) for key in ("keep_best", "eval_freq") if key in task.params}
+        assert chosen == ({"keep_best": True, "eval_freq": 100} if path in experts else {}), path
+        # The final-model selection plans the tasks it planned before the option; the other tasks are untouched.
+        assert not {"keep_best", "eval_freq"} & set(final[path].params)
+        assert (task.config_hash != final[path].config_hash) == (path in experts), path
+    # The task processes hand the selection to train_behavioral and train_experts.
+    calls: dict[str, dict] = {}
+    monkeypatch.setattr(task_module, "exit_with_parent", lambda: None)
+    monkeypatch.setattr(task_module, "train_behavioral", lambda *args, **kwargs: calls.setdefault("expert", kwargs))
+    monkeypatch.setattr(task_module, "train_experts", lambda *args, **kwargs: calls.setdefault("experts", kwargs))
+    for path in experts[-2:]:
+        folder = tmp_path / path
+        folder.mkdir(parents=True)
+        grid.write_json(folder / "task.json", tasks[path].to_json())
+        task_module.run_task(folder)
+    for kind in ("expert", "experts"):
+        assert (calls[kind]["keep_best"], calls[kind]["eval_freq"]) == (True, 100), kind
 
 
 def test_plan_stages_datasets_before_runs() -> None:

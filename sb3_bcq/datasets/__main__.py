@@ -56,7 +56,13 @@ from sb3_bcq.datasets.fixed import PAPER_FIXED_STD, make_fixed
 from sb3_bcq.datasets.imported import add_reference_scores
 from sb3_bcq.datasets.io import convert, load_provenance, verify_dataset
 from sb3_bcq.datasets.minari import export_minari
-from sb3_bcq.datasets.training import DEFAULT_CHECKPOINT_FREQ, PAPER_EXPLORATION_STD, train_behavioral, train_experts
+from sb3_bcq.datasets.training import (
+    DEFAULT_CHECKPOINT_FREQ,
+    DEFAULT_EVAL_FREQ,
+    PAPER_EXPLORATION_STD,
+    train_behavioral,
+    train_experts,
+)
 
 PICKLE_WARNING = (
     "Loading a .pkl executes code: only convert or load pickles you made or trust; the .npz twin is read without "
@@ -171,8 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="train behavioural DDPG(s): an expert .zip, or K seeds keeping the best M (Batch 3)",
         description="Train the paper's behavioural DDPG (Appendix D) with N(0, 0.1) exploration and save it as an "
         "SB3 .zip with its provenance (<out>.json). With --n-seeds K > 1, train K seeds into the folder --out "
-        "(seed_<s>.zip each) and rank them by final evaluation return in experts.json, keeping the best --keep "
-        "(paper: 15 and 5).",
+        "(seed_<s>.zip each) and rank them by evaluation return in experts.json, keeping the best --keep "
+        "(paper: 15 and 5). The saved model is the final one (the paper's), or with --keep-best the best of "
+        "noise-free evaluations every --eval-freq steps and at the end.",
     )
     _add_training(behavioral, PAPER_EXPLORATION_STD, "Table 1")
     behavioral.add_argument("--out", required=True, help="the .zip to write, or a folder with --n-seeds > 1")
@@ -184,7 +191,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--n-eval-episodes",
         type=_count,
         default=PAPER_EVAL_EPISODES,
-        help=f"episodes of the final evaluation (default: {PAPER_EVAL_EPISODES})",
+        help=f"episodes of the final evaluation, and of each evaluation with --keep-best (default: "
+        f"{PAPER_EVAL_EPISODES})",
+    )
+    behavioral.add_argument(
+        "--keep-best",
+        action="store_true",
+        help="save the best model of deterministic evaluations every --eval-freq steps and at the end (each on the "
+        "evaluation env seeded seed + 100) instead of the final model; the provenance records the kept step, its "
+        "return and every evaluation, and the checkpoints keep them (default: the final model, as the paper)",
+    )
+    behavioral.add_argument(
+        "--eval-freq",
+        type=_count,
+        default=None,
+        help=f"with --keep-best: evaluate every this many env steps (default: {DEFAULT_EVAL_FREQ})",
     )
     _add_common(behavioral, "seed of the DDPG, env and noise; evaluation uses seed + 100")
 
@@ -448,13 +469,21 @@ def run(args: argparse.Namespace) -> str:
         th.set_num_threads(args.num_threads)
     if command == "behavioral":
         keep = args.n_seeds if args.keep is None else args.keep
-        common = {**_training_kwargs(args), "n_eval_episodes": args.n_eval_episodes}
+        if args.eval_freq is not None and not args.keep_best:
+            raise ValueError("--eval-freq is the frequency of --keep-best's evaluations: pass --keep-best too")
+        common = {
+            **_training_kwargs(args),
+            "n_eval_episodes": args.n_eval_episodes,
+            "keep_best": args.keep_best,
+            "eval_freq": DEFAULT_EVAL_FREQ if args.eval_freq is None else args.eval_freq,
+        }
         if args.n_seeds == 1 and pathlib.Path(args.out).suffix == ".zip":
             result = train_behavioral(
                 args.env, args.steps, args.out, seed=args.seed, overwrite=args.overwrite, **common
             )
             mean, std = result.evaluation["mean_return"], result.evaluation["std_return"]
-            return f"saved {result.path}: evaluation return {mean:.1f} ± {std:.1f}"
+            kept = f" (kept step {result.selection['step']})" if args.keep_best else ""
+            return f"saved {result.path}: evaluation return {mean:.1f} ± {std:.1f}{kept}"
         if pathlib.Path(args.out).suffix == ".zip":
             raise ValueError("with --n-seeds > 1, --out is the experts folder, not a .zip")
         experts = train_experts(

@@ -5,19 +5,23 @@
   episode boundary; calling again with the same settings resumes from there (``resume=False`` starts over). It is
   the engine of :func:`train_behavioral`, of the fixed buffer (:mod:`sb3_bcq.datasets.fixed`) and of the concurrent
   run (:mod:`sb3_bcq.datasets.concurrent`), which keeps its learners in the same checkpoints.
-- :func:`train_behavioral`: one expert, an SB3 ``.zip`` with its provenance.
-- :func:`train_experts` (Batch 3): DDPGs trained with N(0, 0.1) exploration on K seeds, the best M kept by final
-  evaluation return; :func:`load_expert` reads one back for the collectors (:mod:`sb3_bcq.datasets.collected`).
+- :func:`train_behavioral`: one expert, an SB3 ``.zip`` with its provenance; the final model (the paper's), or with
+  ``keep_best`` the best of noise-free evaluations every ``eval_freq`` steps and at the end
+  (:class:`BestModelKeeper`, kept in the run's checkpoints so that a resumed run keeps it too).
+- :func:`train_experts` (Batch 3): DDPGs trained with N(0, 0.1) exploration on K seeds, the best M kept by the
+  evaluation return of each seed's saved model; :func:`load_expert` reads one back for the collectors
+  (:mod:`sb3_bcq.datasets.collected`).
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import pathlib
 import shutil
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -25,10 +29,11 @@ from stable_baselines3 import DDPG
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_bcq.common.arguments import non_negative_int, positive_int, random_seed, standard_deviation
 from sb3_bcq.common.envs import make_eval_env
-from sb3_bcq.common.evaluation import EVAL_SEED_OFFSET, PAPER_EVAL_EPISODES, evaluate
+from sb3_bcq.common.evaluation import EVAL_SEED_OFFSET, PAPER_EVAL_EPISODES, PAPER_EVAL_FREQ, evaluate
 from sb3_bcq.common.files import (
     atomic_path,
     building,
@@ -53,6 +58,10 @@ PAPER_N_EXPERTS = 15  # Batch 3: "we train DDPG across 15 seeds,
 PAPER_KEEP_EXPERTS = 5  # and select the 5 top performing seeds as the expert policies"
 DEFAULT_CHECKPOINT_FREQ = 50_000
 EXPERTS_INDEX = "experts.json"
+DEFAULT_EVAL_FREQ = PAPER_EVAL_FREQ  # keep_best: evaluate every 5000 env steps, as Appendix C evaluates
+BEST_MODEL_NAME = "best_model.zip"  # the kept model in a checkpoint
+SELECTION_FINAL = "final"
+SELECTION_BEST = "best of periodic evaluations"
 PARTIAL_SUFFIX = ".partial"
 STOCK_LEARNING_STARTS = 100  # SB3's DDPG default
 
@@ -340,6 +349,104 @@ class BehavioralRun:
         shutil.rmtree(self.partial, ignore_errors=True)
 
 
+class BestModelKeeper(BaseCallback):
+    """
+    Keeps the best model of a behavioural DDPG's periodic noise-free evaluations, for ``train_behavioral(...,
+    keep_best=True)``: at every env step that is a multiple of ``eval_freq`` (before ``max_steps``), an evaluation of
+    ``n_eval_episodes`` deterministic episodes on one evaluation env seeded ``seed`` each time, the seed of the final
+    evaluation, so that every score, the final model's included, is measured on the same start states. A better mean
+    return than any before replaces the kept model: a complete SB3 ``.zip`` of the model as it is then, held in
+    memory. The caller offers the final model last (:meth:`consider`).
+
+    It is also the run's :class:`CheckpointExtra`: each checkpoint of the run holds the kept model
+    (``best_model.zip``, loadable with ``DDPG.load``) and, in its ``state.json``, its step and evaluation and every
+    evaluation so far. A resumed run goes on from the checkpoint's record; evaluations made after the checkpoint
+    are made again, as the training they measured is.
+
+    Not SB3's ``EvalCallback``, whose machinery does not survive a resume: it counts its own calls, which restart
+    at zero in a resumed run, does not reseed its env for each evaluation (its scores and the final evaluation's
+    would not share start states), and writes its best model to a file outside the checkpoint, which after an
+    interruption may hold a model of steps the resumed run trains again. The evaluation itself is SB3's
+    ``evaluate_policy`` (through :func:`~sb3_bcq.common.evaluation.evaluate`), as in ``EvalCallback``.
+
+    :param env_id: the env (evaluations run on :func:`~sb3_bcq.common.envs.make_eval_env`)
+    :param eval_freq: evaluate every this many env steps
+    :param n_eval_episodes: episodes per evaluation
+    :param seed: the evaluation env's seed at every evaluation (the run's seed + 100)
+    :param max_steps: the run's length; the final model is evaluated by the caller
+    """
+
+    def __init__(self, env_id: str, eval_freq: int, n_eval_episodes: int, seed: int, max_steps: int) -> None:
+        super().__init__()
+        self.env_id = env_id
+        self.eval_freq = positive_int("eval_freq", eval_freq)
+        self.n_eval_episodes = positive_int("n_eval_episodes", n_eval_episodes)
+        self.seed, self.max_steps = seed, max_steps
+        self.history: list[dict[str, Any]] = []
+        self.best_step: int | None = None
+        self.best_evaluation: dict[str, Any] | None = None
+        self._best_zip: bytes | None = None
+        self._eval_env: DummyVecEnv | None = None
+
+    def evaluate(self, model: DDPG) -> dict[str, Any]:
+        """:return: the model's evaluation (:func:`~sb3_bcq.common.evaluation.evaluate`), seeded as every other"""
+        if self._eval_env is None:
+            self._eval_env = make_eval_env(self.env_id)
+        return evaluate(model, self._eval_env, self.n_eval_episodes, self.seed)
+
+    def consider(self, model: DDPG, step: int, evaluation: dict[str, Any], snapshot: bool = True) -> bool:
+        """
+        Record an evaluation, and keep the model if it scores better than the kept one (ties keep the earlier).
+
+        :param model: the evaluated model
+        :param step: its env steps
+        :param evaluation: its evaluation
+        :param snapshot: save the model when it is kept (False for the final model, which stays in place)
+        :return: whether it is now the kept model
+        """
+        self.history.append(
+            {"step": int(step), "mean_return": evaluation["mean_return"], "std_return": evaluation["std_return"]}
+        )
+        if self.best_evaluation is not None and evaluation["mean_return"] <= self.best_evaluation["mean_return"]:
+            return False
+        self.best_step, self.best_evaluation = int(step), dict(evaluation)
+        if snapshot:
+            stream = io.BytesIO()
+            model.save(stream)
+            self._best_zip = stream.getvalue()
+        else:
+            self._best_zip = None
+        return True
+
+    def restore(self, model: DDPG) -> None:
+        """Give ``model`` the kept model's parameters (policy and optimizers, SB3's ``set_parameters``)."""
+        if self._best_zip is None:
+            raise RuntimeError("no kept model to restore: the kept model is the model in place")
+        model.set_parameters(io.BytesIO(self._best_zip), exact_match=True, device=model.device)
+
+    def _on_step(self) -> bool:
+        step = int(self.model.num_timesteps)
+        if step < self.max_steps and step % self.eval_freq == 0:
+            self.consider(self.model, step, self.evaluate(self.model))
+        return True
+
+    def save(self, folder: pathlib.Path) -> dict[str, Any]:
+        if self._best_zip is not None:
+            (folder / BEST_MODEL_NAME).write_bytes(self._best_zip)
+        return {"history": self.history, "best_step": self.best_step, "best_evaluation": self.best_evaluation}
+
+    def load(self, folder: pathlib.Path, record: dict[str, Any], model: DDPG) -> None:
+        self.history = [dict(entry) for entry in record["history"]]
+        self.best_step, self.best_evaluation = record["best_step"], record["best_evaluation"]
+        self._best_zip = (folder / BEST_MODEL_NAME).read_bytes() if self.best_step is not None else None
+
+    def close(self) -> None:
+        """Close the evaluation env."""
+        if self._eval_env is not None:
+            self._eval_env.close()
+            self._eval_env = None
+
+
 # --------------------------------------------------------------------------------------------------------------------
 # Behavioural agents and experts
 
@@ -348,13 +455,16 @@ class BehavioralRun:
 class BehavioralResult:
     """
     :param path: the saved ``.zip``
-    :param model: the trained DDPG
-    :param evaluation: its final evaluation (Appendix C: deterministic, ``n_eval_episodes`` episodes)
+    :param model: the trained DDPG, with the saved model's parameters
+    :param evaluation: the saved model's evaluation (Appendix C: deterministic, ``n_eval_episodes`` episodes): the
+        final model's, or with ``keep_best`` the kept one's
+    :param selection: how the saved model was chosen (the provenance's ``selection``)
     """
 
     path: pathlib.Path
     model: DDPG
     evaluation: dict[str, Any]
+    selection: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -388,10 +498,23 @@ def train_behavioral(
     callback: MaybeCallback = None,
     device: str = "cpu",
     ddpg_kwargs: dict[str, Any] | None = None,
+    keep_best: bool = False,
+    eval_freq: int = DEFAULT_EVAL_FREQ,
 ) -> BehavioralResult:
     """
     Train one behavioural DDPG (Appendix D) and save it as an SB3 ``.zip``, with its provenance beside it
     (``<out without .zip>.json``) and inside it (the model's ``behavioral_provenance`` attribute).
+
+    The saved model is the final one (the paper's), or with ``keep_best`` the best of noise-free evaluations every
+    ``eval_freq`` env steps and of the final model (:class:`BestModelKeeper`): each evaluation ``n_eval_episodes``
+    deterministic episodes on the evaluation env seeded ``seed + 100``, as the final evaluation, so that the scores
+    compare. The kept model is the run's model with the parameters (policy and optimizers) it had at the kept step;
+    its ``num_timesteps`` stays the run's length. The provenance's ``selection`` records the kind (``final`` or
+    ``best of periodic evaluations``), and with ``keep_best`` ``eval_freq``, the kept ``step`` and its mean and std
+    return, every evaluation (``evaluations``: step, mean and std return) and the final model's evaluation
+    (``final``); ``evaluation`` is always the saved model's. The kept model and the evaluations so far are part of
+    the run's checkpoints, so a resumed run keeps them; ``keep_best``, ``eval_freq`` and ``n_eval_episodes`` join
+    the settings a checkpoint must match.
 
     :param env_id: gymnasium id
     :param steps: env steps (1M in the paper)
@@ -402,7 +525,7 @@ def train_behavioral(
     :param learning_starts: uniformly random warm-up steps (None: 10k HalfCheetah, 1k otherwise)
     :param buffer_size: replay buffer size (None: ``min(steps, 1M)``)
     :param net_arch: hidden sizes (None: 400-300)
-    :param n_eval_episodes: episodes of the final evaluation (10, Appendix C)
+    :param n_eval_episodes: episodes of the final evaluation, and of each evaluation with ``keep_best`` (10, Appendix C)
     :param checkpoint_freq: checkpoint every this many steps into ``<out>.partial`` (0: never)
     :param resume: resume from a checkpoint of the same settings (False: start over)
     :param overwrite: replace an existing ``out``
@@ -410,7 +533,9 @@ def train_behavioral(
     :param callback: further SB3 callbacks for ``learn``
     :param device: torch device
     :param ddpg_kwargs: further ``DDPG`` arguments
-    :return: the path, the model and its final evaluation
+    :param keep_best: save the best of the periodic evaluations and the final one (False: the final model)
+    :param eval_freq: with ``keep_best``, evaluate every this many env steps (5000)
+    :return: the path, the model, the saved model's evaluation and how it was chosen
     """
     out = pathlib.Path(out)
     if out.suffix != ".zip":
@@ -420,20 +545,49 @@ def train_behavioral(
     exploration_std = standard_deviation("exploration_std", exploration_std)
     buffer_size = min(steps, PAPER_STEPS) if buffer_size is None else positive_int("buffer_size", buffer_size)
     model_kwargs = ddpg_settings(paper, exploration_std, learning_starts, buffer_size, net_arch, ddpg_kwargs)
-    config = run_config(env_id, model_kwargs, kind="behavioral", steps=steps, seed=seed)
+    eval_seed = seed + EVAL_SEED_OFFSET
+    keeper: BestModelKeeper | None = None
+    more: dict[str, Any] = {}
+    if keep_best:
+        keeper = BestModelKeeper(env_id, eval_freq, n_eval_episodes, eval_seed, steps)
+        more = {"keep_best": True, "eval_freq": keeper.eval_freq, "n_eval_episodes": n_eval_episodes}
+    config = run_config(env_id, model_kwargs, kind="behavioral", steps=steps, seed=seed, **more)
     with claimed_output(out, overwrite, folder=False):
         options = {"checkpoint_freq": checkpoint_freq, "resume": resume, "device": device}
-        run = BehavioralRun(out, config, model_kwargs, record_states=False, **options)
-        run.setup()
-        run.learn(as_callbacks(callback), progress_bar)
-        evaluation = evaluate(run.model, make_eval_env(env_id), n_eval_episodes, seed + EVAL_SEED_OFFSET)
+        run = BehavioralRun(out, config, model_kwargs, record_states=False, extra=keeper, **options)
+        try:
+            run.setup()
+            run.learn([*([keeper] if keeper is not None else []), *as_callbacks(callback)], progress_bar)
+            final = evaluate(run.model, make_eval_env(env_id), n_eval_episodes, eval_seed)
+            evaluation, selection = final, {"kind": SELECTION_FINAL, "step": int(run.model.num_timesteps)}
+            if keeper is not None:
+                if not keeper.consider(run.model, run.model.num_timesteps, final, snapshot=False):
+                    keeper.restore(run.model)
+                assert keeper.best_evaluation is not None
+                evaluation = keeper.best_evaluation
+                selection = {
+                    "kind": SELECTION_BEST,
+                    "eval_freq": keeper.eval_freq,
+                    "n_eval_episodes": n_eval_episodes,
+                    "seed": eval_seed,
+                    "deterministic": True,
+                    "step": keeper.best_step,
+                    "mean_return": evaluation["mean_return"],
+                    "std_return": evaluation["std_return"],
+                    "evaluations": keeper.history,
+                    "final": {"step": int(run.model.num_timesteps), "seed": eval_seed, "deterministic": True, **final},
+                }
+        finally:
+            if keeper is not None:
+                keeper.close()
         provenance = {
             "env_id": env_id,
             "kind": "behavioral",
             "seed": seed,
             "exploration": {"distribution": "gaussian", "std": exploration_std, "space": "scaled [-1, 1], clipped"},
             **run.behavioral_record(),
-            "evaluation": {"seed": seed + EVAL_SEED_OFFSET, "deterministic": True, **evaluation},
+            "evaluation": {"seed": eval_seed, "deterministic": True, **evaluation},
+            "selection": selection,
             "versions": package_versions(),
             "created": utc_now(),
         }
@@ -443,7 +597,24 @@ def train_behavioral(
             run.model.save(tmp)
         write_json(out.with_suffix(".json"), {**provenance, "file": out.name, "sha256": file_sha256(out)})
         run.finish()
-    return BehavioralResult(out, run.model, evaluation)
+    return BehavioralResult(out, run.model, evaluation, jsonable(selection))
+
+
+def expert_selection(keep_best: bool, eval_freq: int) -> dict[str, Any]:
+    """:return: how a seed's saved model is chosen, as :func:`train_experts` compares it with a saved seed's"""
+    return {"keep_best": True, "eval_freq": int(eval_freq)} if keep_best else {"keep_best": False}
+
+
+def expert_selection_of(record: dict[str, Any]) -> dict[str, Any]:
+    """:return: :func:`expert_selection` of a saved model's provenance (one saved before ``keep_best``: final)"""
+    settings = record.get("settings") or {}
+    return expert_selection(bool(settings.get("keep_best", False)), settings.get("eval_freq", 0))
+
+
+def _describe_selection(selection: dict[str, Any]) -> str:
+    if selection["keep_best"]:
+        return f"the best of evaluations every {selection['eval_freq']} steps"
+    return "the final model"
 
 
 def train_experts(
@@ -454,13 +625,18 @@ def train_experts(
     keep: int = PAPER_KEEP_EXPERTS,
     first_seed: int = 0,
     overwrite: bool = False,
+    keep_best: bool = False,
+    eval_freq: int = DEFAULT_EVAL_FREQ,
     **kwargs: Any,
 ) -> ExpertsResult:
     """
-    Batch 3's experts: train DDPG on ``n_seeds`` seeds and keep the ``keep`` best by final evaluation return.
+    Batch 3's experts: train DDPG on ``n_seeds`` seeds and keep the ``keep`` best by the evaluation return of each
+    seed's saved model: its final model (the paper's), or with ``keep_best`` the best of its evaluations every
+    ``eval_freq`` env steps and at the end (:func:`train_behavioral`).
 
     Each seed is saved as ``<out>/seed_<s>.zip`` as soon as it is trained; a rerun skips the seeds already saved
-    (and resumes a seed's checkpoint), so an interrupted selection continues. ``<out>/experts.json`` (written last)
+    (and resumes a seed's checkpoint), so an interrupted selection continues. A saved seed of another env, length,
+    ``keep_best`` or ``eval_freq`` is refused, never ranked with the others. ``<out>/experts.json`` (written last)
     ranks all seeds and lists the kept ones.
 
     :param env_id: gymnasium id
@@ -470,10 +646,13 @@ def train_experts(
     :param keep: M, best seeds kept (5)
     :param first_seed: the seeds are ``first_seed .. first_seed + n_seeds - 1``
     :param overwrite: retrain every seed and replace the folder's contents
+    :param keep_best: save each seed's best evaluated model rather than its final one
+    :param eval_freq: with ``keep_best``, evaluate every this many env steps (5000)
     :param kwargs: further arguments of :func:`train_behavioral`
     :return: the ranking and the kept experts
     """
     n_seeds, keep = positive_int("n_seeds", n_seeds), positive_int("keep", keep)
+    wanted = expert_selection(keep_best, positive_int("eval_freq", eval_freq) if keep_best else 0)
     if keep > n_seeds:
         raise ValueError(f"cannot keep {keep} experts out of {n_seeds} seeds")
     first_seed = random_seed("first_seed", first_seed)
@@ -495,24 +674,53 @@ def train_experts(
                         f"{str(path)!r} is an expert of another run ({record.get('env_id')}, {record.get('steps')} "
                         "steps)"
                     )
+                found = expert_selection_of(record)
+                if found != wanted:
+                    raise ValueError(
+                        f"{str(path)!r} is an expert saved with another selection ({_describe_selection(found)}, "
+                        f"not {_describe_selection(wanted)}): train into another folder, or pass overwrite=True "
+                        "(--overwrite) to retrain every seed"
+                    )
                 evaluation = record["evaluation"]
+                kept_step = record.get("selection", {}).get("step", record.get("steps"))
             else:
-                evaluation = train_behavioral(env_id, steps, path, seed=seed, overwrite=overwrite, **kwargs).evaluation
+                result = train_behavioral(
+                    env_id,
+                    steps,
+                    path,
+                    seed=seed,
+                    overwrite=overwrite,
+                    keep_best=keep_best,
+                    eval_freq=eval_freq,
+                    **kwargs,
+                )
+                evaluation, kept_step = result.evaluation, result.selection["step"]
             ranking.append(
                 {
                     "seed": seed,
                     "path": path.name,
+                    "step": kept_step,
                     "mean_return": evaluation["mean_return"],
                     "std_return": evaluation["std_return"],
                 }
             )
         ranking.sort(key=lambda entry: entry["mean_return"], reverse=True)
+        if keep_best:
+            selection = (
+                f"each seed's best model of its evaluations every {eval_freq} env steps and at the end, seeds ranked "
+                "by that kept model's mean return (deterministic, evaluation env seeded seed + 100 at every "
+                "evaluation)"
+            )
+        else:
+            selection = "best final evaluation return (deterministic, evaluation env seeded seed + 100)"
         index = {
             "env_id": env_id,
             "steps": steps,
             "n_seeds": n_seeds,
             "keep": keep,
-            "selection": "best final evaluation return (deterministic, evaluation env seeded seed + 100)",
+            "selection": selection,
+            "keep_best": keep_best,
+            "eval_freq": eval_freq if keep_best else None,
             "ranking": ranking,
             "kept": [entry["path"] for entry in ranking[:keep]],
             "versions": package_versions(),

@@ -19,8 +19,9 @@ A grid file (YAML, examples in ``sb3_bcq/experiments/grids/``)::
 
 **Stages.** Datasets come first, made by :mod:`sb3_bcq.datasets` with its checkpoints: per env and seed the fixed
 buffer (its behavioural DDPG evaluated on the way, :class:`~sb3_bcq.experiments.protocol.BehavioralProtocolCallback`),
-the experts (one task per expert seed, then a selection task ranking them with ``train_experts``), the imitation,
-noisy-expert and random datasets. Then the training runs, one folder each:
+the experts (one task per expert seed, then a selection task ranking them with ``train_experts``; with the scale's
+``expert_keep_best`` each expert saves the best of its periodic evaluations), the imitation, noisy-expert and random
+datasets. Then the training runs, one folder each:
 ``runs/<env>/<setting>/<algo>/seed_<s>/``. Offline runs go through the zoo front end (``sb3_bcq.train`` with a
 config written into the folder, the protocol attached with the zoo's ``callback:`` key); a concurrent cell is
 ``run_concurrent`` with that one learner, its behavioural DDPG and
@@ -407,6 +408,15 @@ def _behavioral_params(scale: Scale, env_id: str, device: str) -> dict[str, Any]
     }
 
 
+def expert_selection_params(scale: Scale) -> dict[str, Any]:
+    """
+    How the expert tasks choose each expert's saved model, in their parameters (and so their config hash): the
+    best of periodic evaluations with ``expert_keep_best``; nothing for the final model, so that the paper's
+    selection plans the same tasks as before the option existed.
+    """
+    return {"keep_best": True, "eval_freq": scale.expert_eval_freq} if scale.expert_keep_best else {}
+
+
 def data_path(env_id: str, setting: str, seed: int) -> str:
     """The task folder of a setting's dataset (never planned for a grid's external ``datasets``)."""
     return f"data/{env_id}/{DATASET_OF_SETTING.get(setting, setting)}/seed_{seed}"
@@ -444,6 +454,7 @@ def plan(spec: GridSpec) -> list[Task]:
                     "seed": k,
                     "steps": scale.expert_steps,
                     "n_eval_episodes": scale.n_eval_episodes,
+                    **expert_selection_params(scale),
                 },
             )
             for k in seeds
@@ -457,6 +468,7 @@ def plan(spec: GridSpec) -> list[Task]:
                 "n_experts": scale.n_experts,
                 "keep": scale.keep_experts,
                 "first_seed": scale.expert_first_seed,
+                **expert_selection_params(scale),
             },
             paths,
         )

@@ -4,12 +4,13 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
 
 ``paper``
     The paper's sizes as the issue states them: 1M-transition buffers (Batch 1: a DDPG trained for 1M steps; Batch 3:
-    1M expert transitions), experts from 15 DDPG seeds of 1M steps keeping the best 5, Batch 4's 100k noisy
-    transitions, Appendix B's 5000 random transitions, 300k iterations (the length of the x-axes of Figures 2-5),
-    5 seeds, the protocol of Appendix C (evaluation every 5000 iterations over 10 episodes, value estimates every 2500
-    over mini-batches of 100, true values from 100 buffer pairs). The concurrent setting runs its behavioural DDPG
-    for as many steps as the others train (300k), since there one iteration is one env step; Appendix C's "1 million
-    time steps" would give that setting alone 3.3 times the iterations of the plotted range.
+    1M expert transitions), experts from 15 DDPG seeds of 1M steps keeping the best 5 (each seed's final model,
+    ranked by its evaluation), Batch 4's 100k noisy transitions, Appendix B's 5000 random transitions, 300k
+    iterations (the length of the x-axes of Figures 2-5), 5 seeds, the protocol of Appendix C (evaluation every
+    5000 iterations over 10 episodes, value estimates every 2500 over mini-batches of 100, true values from 100
+    buffer pairs). The concurrent setting runs its behavioural DDPG for as many steps as the others train (300k),
+    since there one iteration is one env step; Appendix C's "1 million time steps" would give that setting alone 3.3
+    times the iterations of the plotted range.
 
 ``small``
     A stated reduction that fits all four Hopper-v5 settings (fixed, concurrent, imitation, robust imitation) x the
@@ -25,7 +26,8 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
 
     - offline settings (fixed, imitation, noisy): 3 x S x I x 0.0895 s;
     - concurrent: each cell also runs its own behavioural DDPG, S x I x (0.0895 + 5/65) = S x I x 0.166 s;
-    - data: fixed buffers S x T/65 s, experts K x T/65 s, imitation and noisy collection ~1 ms per transition;
+    - data: fixed buffers S x T/65 s, experts K x T/65 s (with ``expert_keep_best``, plus K x T/F evaluations of
+      E episodes, ~1 ms per step), imitation and noisy collection ~1 ms per transition;
     - protocol: BCQ's evaluation (~3 ms per step with its 100 candidates) and true values (~2.7 ms per env-step for
       the 100 lockstep rollouts) add roughly 15-25% to BCQ's runs; the other algorithms' are negligible.
 
@@ -35,10 +37,18 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
     behavioural return on the fixed buffer), so seeds go first: ``small`` keeps **2 seeds**, buffers and experts of
     **100k** transitions (T = 100k env steps for the behavioural and expert DDPGs), **25k iterations** for every
     algorithm and setting (concurrent: 25k env steps), and 3 experts of which the best 2 are kept (one per seed).
+    Each expert is the best checkpoint of its run (``expert_keep_best``; the paper keeps the final model): a
+    noise-free evaluation every ``expert_eval_freq`` = 5000 env steps, 19 during the run and the final one, 10
+    episodes each, so at most 20 x 10 x 1000 = 200k policy steps per expert at ~1 ms each (a DDPG acting in
+    Hopper, the collection rate of :data:`RATES`): 200 s at worst beside its 1.5k s of training, 100 s with the
+    estimate's 500-step episodes, 0.3k s for the three; keeping a snapshot is a ~2 MB in-memory save (~50 ms) at
+    each improvement. DDPG's evaluations swing (a 100k-step behavioural run scored 1220 at 70k steps and 260 at
+    80k, docs/RESULTS.md), and the experts chosen by their final evaluation scored 241-273, 231-1009 when
+    regenerated.
     Cost (:func:`estimate_seconds`, summed by ``--dry-run``): offline training with its protocol 16.9k s,
-    concurrent 9.5k s, data 8.1k s (fixed buffers 3.1k, experts 4.6k, collection 0.4k): about 34.5k CPU-seconds,
-    **4.8 hours on 2 cores** with the grid's two workers kept busy. Appendix B's random study
-    (:file:`grids/random_small.yml`, Figure 5) adds about 1.5 hours.
+    concurrent 9.5k s, data 8.4k s (fixed buffers 3.1k, experts 4.9k with their evaluations, collection 0.4k):
+    about 34.8k CPU-seconds, **4.8 hours on 2 cores** with the grid's two workers kept busy. Appendix B's random
+    study (:file:`grids/random_small.yml`, Figure 5) adds about 1.5 hours.
 
     25k iterations are 8% of the paper's 300k. In Figures 3-4 most of BCQ's and the baselines' separation appears
     within the first 50k iterations, so the shape of the comparison should show; the late divergence of DDPG's and
@@ -105,6 +115,12 @@ class Scale:
     :param expert_steps: env steps of each expert DDPG (1M)
     :param n_experts: DDPG seeds trained for experts (15, Batch 3)
     :param keep_experts: best experts kept (5, Batch 3); seed i of a grid uses expert ``i % keep_experts``
+    :param expert_keep_best: each expert DDPG saves the best of its noise-free evaluations every
+        ``expert_eval_freq`` env steps and at the end (``n_eval_episodes`` episodes each), and the experts are ranked
+        by that kept model's return (False: the final model, the paper's selection). It applies to the experts of
+        the imitation and noisy settings (Batches 3 and 4) only: the behavioural DDPGs of the fixed and concurrent
+        settings (Batches 1 and 2) stay the paper's, their data every transition they experienced.
+    :param expert_eval_freq: env steps between those evaluations (5000)
     :param expert_first_seed: seed of the first expert, apart from the grid's seeds so that no expert replays a
         behavioural run
     :param imitation_size: Batch 3 transitions (1M)
@@ -134,6 +150,8 @@ class Scale:
     expert_steps: int = 1_000_000
     n_experts: int = 15
     keep_experts: int = 5
+    expert_keep_best: bool = False
+    expert_eval_freq: int = PAPER_EVAL_FREQ
     expert_first_seed: int = 1_000
     imitation_size: int = 1_000_000
     noisy_size: int = 100_000
@@ -160,6 +178,7 @@ class Scale:
             "expert_steps",
             "n_experts",
             "keep_experts",
+            "expert_eval_freq",
             "imitation_size",
             "noisy_size",
             "random_size",
@@ -179,6 +198,10 @@ class Scale:
                 raise ValueError(
                     f"scale {self.name!r}: {name} must be a non-negative integer (0: never), got {value!r}"
                 )
+        if not isinstance(self.expert_keep_best, bool):
+            raise ValueError(
+                f"scale {self.name!r}: expert_keep_best must be true or false, got {self.expert_keep_best!r}"
+            )
         if self.keep_experts > self.n_experts:
             raise ValueError(f"scale {self.name!r}: cannot keep {self.keep_experts} of {self.n_experts} experts")
         if self.true_value_max_steps is not None and self.true_value_max_steps <= 0:
@@ -222,6 +245,8 @@ SCALES: dict[str, Scale] = {
         expert_steps=100_000,
         n_experts=3,
         keep_experts=2,
+        expert_keep_best=True,
+        expert_eval_freq=5_000,
         imitation_size=100_000,
         noisy_size=100_000,
         iterations=25_000,
@@ -286,6 +311,14 @@ def _protocol_seconds(algo: str, scale: Scale, iterations: int) -> float:
     return seconds
 
 
+def _expert_selection_seconds(scale: Scale) -> float:
+    """``expert_keep_best``'s evaluations of one expert, at the collection rate (a DDPG acting in the env)."""
+    if not scale.expert_keep_best:
+        return 0.0
+    evaluations = scale.expert_steps // scale.expert_eval_freq
+    return evaluations * scale.n_eval_episodes * ASSUMED_EPISODE_STEPS / RATES["collect"]
+
+
 def estimate_seconds(kind: str, scale: Scale, algo: str | None = None) -> float:
     """
     A rough single-core estimate of one grid task, from :data:`RATES` (see the module docstring).
@@ -307,7 +340,7 @@ def estimate_seconds(kind: str, scale: Scale, algo: str | None = None) -> float:
     if kind == "fixed_data":
         return scale.behavioral_steps / behavioral
     if kind == "expert":
-        return scale.expert_steps / behavioral
+        return scale.expert_steps / behavioral + _expert_selection_seconds(scale)
     if kind == "imitation_data":
         return scale.imitation_size / RATES["collect"]
     if kind == "noisy_data":

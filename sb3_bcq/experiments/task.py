@@ -138,6 +138,11 @@ def _run_author_code(folder: pathlib.Path, params: dict[str, Any], root: pathlib
     )  # fmt: skip
 
 
+def _expert_selection(params: dict[str, Any]) -> dict[str, Any]:
+    """``keep_best`` and ``eval_freq`` of an expert task or of the experts' selection (absent: the final model)."""
+    return {key: params[key] for key in ("keep_best", "eval_freq") if key in params}
+
+
 def _select_experts(task: Task, folder: pathlib.Path, root: pathlib.Path) -> None:
     """Gather the expert tasks' models into one experts folder and rank them (``train_experts`` reuses them)."""
     params = task.params
@@ -155,6 +160,7 @@ def _select_experts(task: Task, folder: pathlib.Path, root: pathlib.Path) -> Non
         keep=params["keep"],
         first_seed=params["first_seed"],
         progress_bar=False,
+        **_expert_selection(params),
     )
 
 
@@ -204,6 +210,7 @@ def run_task(folder: str | os.PathLike) -> None:
             folder / f"seed_{params['seed']}.zip",
             seed=params["seed"],
             n_eval_episodes=params["n_eval_episodes"],
+            **_expert_selection(params),
             **behavioral,
         )
     elif task.kind == "experts":
