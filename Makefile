@@ -40,8 +40,11 @@ install-tests: install-torch  ## the package with the test extras
 demo: install  ## install, then run python -m sb3_bcq.demo (a few minutes)
 	$(PYTHON) -m sb3_bcq.demo
 
-test: install-tests  ## install the test extras, run the suite
-	$(PYTHON) -m pytest -q -p no:cacheprovider
+# Every test runs on one torch thread (tests/conftest.py), so the suite spreads over the cores (pytest-xdist):
+# TEST_WORKERS=1 runs it in one process.
+TEST_WORKERS ?= auto
+test: install-tests  ## install the test extras, run the suite (on every core)
+	$(PYTHON) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS)
 
 smoke-extras:  ## each README extra in a throwaway venv of its own, running the README's commands for it
 	bash .ci/smoke_extras.sh
