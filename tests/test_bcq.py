@@ -96,7 +96,7 @@ def test_vae_weighting_is_validated(pendulum_buffer):
         make_model(pendulum_buffer, kl_weight=-1.0)
     model = make_model(pendulum_buffer, kl_weight=0.0)  # a plain autoencoder's objective is a valid choice
     data = fixed_batch(model)
-    with pytest.raises(ValueError, match="reconstruction must be one of"):
+    with pytest.raises(ValueError, match=r"reconstruction must be one of \('mean', 'sum'\), got 'median'"):
         vae_loss(model.vae, data.observations, data.actions, 0.5, "median")  # type: ignore[arg-type]
     loss, reconstruction_loss, kl = model.vae_loss(data.observations, data.actions)
     assert kl.item() > 0 and loss.item() == reconstruction_loss.item()
