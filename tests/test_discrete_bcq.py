@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import re
 
 import gymnasium as gym
 import numpy as np
@@ -277,6 +278,20 @@ def test_logger_keys_and_callbacks_count_gradient_steps(tmp_path):
     header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
     for key in ("train/q_loss", "train/imitation_loss", "train/q_mean"):
         assert key in header, key
+
+
+@pytest.mark.parametrize(
+    ("bad", "span"), [([-1.0], "[-1, 3]"), ([4.0], "[0, 4]"), ([1.5], "[0, 3]"), ([-1.0, 4.0, 0.5], "[-1, 4]")]
+)
+def test_dataset_actions_must_be_indices_of_the_space(bad, span, buffer):
+    """Below 0, at n or past it, or between two indices: each is counted, and the range found is named."""
+    buffer.actions = np.zeros_like(buffer.actions, dtype=np.float32)  # logged arrays may hold any number
+    buffer.actions[1] = N_ACTIONS - 1  # both ends of [0, n) are valid indices
+    make(buffer)
+    buffer.actions[2 : 2 + len(bad)] = np.reshape(bad, (-1, *buffer.actions.shape[1:]))
+    message = f"{len(bad)} dataset actions are not whole numbers in [0, 4) (the action indices of Discrete(4)): "
+    with pytest.raises(DatasetError, match=re.escape(message + f"they range over {span}")):
+        make(buffer)
 
 
 @pytest.mark.parametrize("cls", [DiscreteBCQ, OfflineDQN, DiscreteBC])
