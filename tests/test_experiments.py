@@ -252,18 +252,36 @@ def test_value_logs_resume_at_a_checkpoint(tmp_path: pathlib.Path) -> None:
 # Scales and grid specs
 
 
-def test_scales_and_the_small_budget() -> None:
+GRIDS = pathlib.Path(grid.__file__).parent / "grids"
+
+
+@pytest.fixture
+def author_code_variable(monkeypatch: pytest.MonkeyPatch, fake_author_code: pathlib.Path) -> pathlib.Path:
+    """The shipped grids' author_code (${SB3_BCQ_AUTHOR_CODE}) pointed at a stand-in of the author's code."""
+    monkeypatch.setenv(planning.AUTHOR_CODE_VARIABLE, str(fake_author_code))
+    return fake_author_code
+
+
+def test_scales_and_the_small_budget(author_code_variable: pathlib.Path) -> None:
     paper, small = SCALES["paper"], SCALES["small"]
     assert (paper.behavioral_steps, paper.iterations, paper.n_seeds) == (1_000_000, 300_000, 5)
     assert (paper.eval_freq, paper.n_eval_episodes, paper.value_freq, paper.n_true_value_pairs) == (5000, 10, 2500, 100)
     assert get_scale("small", {"iterations": 10}).iterations == 10
     with pytest.raises(ValueError, match="did you mean 'iterations'"):
         get_scale("small", {"iteration": 10})
-    # The docstring's arithmetic: all four Hopper-v5 settings x five algorithms fit ~4-5 hours on 2 cores.
-    spec = grid.GridSpec.from_yaml(pathlib.Path(grid.__file__).parent / "grids" / "hopper_small.yml")
+    # Three seeds (0, 1, 2), each imitating its own expert: the best 3 of 4 (the paper: 5 of 15 for 5 seeds).
+    assert (small.n_seeds, small.n_experts, small.keep_experts) == (3, 4, 3)
+    spec = grid.GridSpec.from_yaml(GRIDS / "hopper_small.yml")
+    assert spec.seeds == [0, 1, 2]
     tasks = grid.plan(spec)
+    ranks = {task.path: task.params["rank"] for task in tasks if task.kind in ("imitation_data", "noisy_data")}
+    assert sorted(ranks.values()) == [0, 0, 1, 1, 2, 2]
+    # The docstring's arithmetic: all four Hopper-v5 settings x five algorithms x 3 seeds ~7 hours on 2 cores, 9.5
+    # with the author's code beside BCQ.
     hours = sum(task.estimate_s for task in tasks) / 2 / 3600
-    assert 3.5 < hours < 5.0, hours
+    ours = sum(task.estimate_s for task in tasks if task.kind != "author_train") / 2 / 3600
+    assert 6.5 < ours < 7.5 and 9.0 < hours < 10.0, (ours, hours)
+    assert planning.estimate_wall_seconds(tasks, 2) / 3600 == pytest.approx(hours, rel=0.01)
     assert estimate_seconds("train", small, "bcq") > estimate_seconds("train", small, "bc")
     # The small scale's experts keep their best checkpoint (20 evaluations of 10 episodes); the paper's the final.
     assert (small.expert_keep_best, small.expert_eval_freq) == (True, 5000) and not paper.expert_keep_best
@@ -303,24 +321,120 @@ def test_expert_selection_reaches_the_experts_and_only_them(
         assert (calls[kind]["keep_best"], calls[kind]["eval_freq"]) == (True, 100), kind
 
 
-def test_plan_stages_datasets_before_runs() -> None:
-    spec = grid.GridSpec.from_yaml(pathlib.Path(grid.__file__).parent / "grids" / "hopper_small.yml")
+def test_plan_stages_datasets_before_runs(author_code_variable: pathlib.Path) -> None:
+    spec = grid.GridSpec.from_yaml(GRIDS / "hopper_small.yml")
     tasks = {task.path: task for task in grid.plan(spec)}
     kinds_count: dict[str, int] = {}
     for task in tasks.values():
         kinds_count[task.kind] = kinds_count.get(task.kind, 0) + 1
-    # 2 seeds; 3 experts ranked once for imitation and noisy; 5 algorithms.
+    # 3 seeds; 4 experts ranked once for imitation and noisy; 5 algorithms, and the author's code on the three
+    # fixed batches (not in the concurrent setting).
     assert kinds_count == {
-        "fixed_data": 2, "expert": 3, "experts": 1, "imitation_data": 2, "noisy_data": 2, "concurrent": 10, "train": 30
+        "fixed_data": 3, "expert": 4, "experts": 1, "imitation_data": 3, "noisy_data": 3, "concurrent": 15,
+        "train": 45, "author_train": 9,
     }  # fmt: skip
     run = tasks["runs/Hopper-v5/fixed/bcq/seed_1"]
     assert run.deps == ["data/Hopper-v5/fixed/seed_1"] and run.params["zoo"]["n_timesteps"] == 25_000
     assert tasks["data/Hopper-v5/noisy/seed_1"].params["rank"] == 1
+    assert tasks["data/Hopper-v5/noisy/seed_2"].params["rank"] == 2
     assert tasks["data/Hopper-v5/experts/selected"].deps == [
-        f"data/Hopper-v5/experts/seed_{k}" for k in (1000, 1001, 1002)
+        f"data/Hopper-v5/experts/seed_{k}" for k in (1000, 1001, 1002, 1003)
     ]
     assert tasks["runs/Hopper-v5/concurrent/bcq/seed_0"].deps == []  # its behavioural DDPG runs inside it
+    author = tasks["runs/Hopper-v5/noisy/author_bcq/seed_2"]
+    assert author.deps == tasks["runs/Hopper-v5/noisy/bcq/seed_2"].deps and author.params["iterations"] == 25_000
+    assert author.params["code"] == str(author_code_variable.resolve())
+    assert not any(path.startswith("runs/Hopper-v5/concurrent/author_bcq") for path in tasks)
     assert sorted(tasks.values(), key=lambda task: task.priority)[0].kind in planning.DATA_KINDS
+
+
+def test_the_medium_scale_runs_robust_imitation_in_three_hours_on_two_cores() -> None:
+    """noisy_medium.yml: 5 algorithms x 3 seeds with its experts and noisy batches, <= 3 h on 2 workers (RATES)."""
+    medium, small = SCALES["medium"], SCALES["small"]
+    assert get_scale("medium") is medium and medium.n_seeds == 3 and medium.iterations > small.iterations
+    spec = grid.GridSpec.from_yaml(GRIDS / "noisy_medium.yml")
+    assert spec.scale is medium and spec.settings == ["noisy"] and spec.seeds == [0, 1, 2]
+    assert sorted(spec.algorithms) == sorted(planning.PAPER_ALGORITHMS)
+    tasks = grid.plan(spec)
+    kinds = sorted(task.kind for task in tasks)
+    assert kinds == sorted(["expert"] * 4 + ["experts"] + ["noisy_data"] * 3 + ["train"] * 15)
+    # Every task's estimate is the scale's arithmetic; the wall clock is the scheduler played out on 2 workers.
+    for task in tasks:
+        algo = task.params.get("algo")
+        assert task.estimate_s == estimate_seconds(task.kind, medium, algo), task.path
+    wall = planning.estimate_wall_seconds(tasks, 2)
+    assert wall <= 3 * 3600, f"noisy_medium.yml: {wall / 3600:.2f} h on 2 workers, over its 3-hour budget"
+    assert sum(task.estimate_s for task in tasks) / 2 <= wall <= 3 * 3600
+    assert planning.critical_path_seconds(tasks) < wall / 2  # no task dominates: both workers stay busy
+    # Its data tasks are small's: a small grid's finished data/ is reused in a medium folder.
+    small_noisy = {**TINY_GRID, "scale": "small", "envs": ["Hopper-v5"], "settings": ["noisy"], "seeds": [0, 1, 2]}
+    small_tasks = {task.path: task for task in grid.plan(grid.GridSpec.from_dict(small_noisy))}
+    for task in tasks:
+        if task.kind in planning.DATA_KINDS:
+            assert task.config_hash == small_tasks[task.path].config_hash, task.path
+
+
+def test_the_wall_clock_estimate_plays_the_scheduler_out() -> None:
+    def task(path: str, seconds: float, deps: tuple[str, ...] = (), kind: str = "train") -> grid.Task:
+        return grid.Task(path, kind, {}, list(deps), estimate_s=seconds)
+
+    # Data first, then the longest first: d (10) and a (30) start; b (20) waits on d, c (5) after it.
+    tasks = [task("d", 10, kind="random_data"), task("a", 30), task("b", 20, ("d",)), task("c", 5)]
+    assert planning.estimate_wall_seconds(tasks, 2) == 35.0  # d 0-10, a 0-30, b 10-30, c 30-35
+    assert planning.estimate_wall_seconds(tasks, 1) == 65.0
+    assert planning.estimate_wall_seconds(tasks, 4) == 30.0 == planning.critical_path_seconds(tasks)
+    assert planning.estimate_wall_seconds(tasks[2:3], 2) == 20.0  # a dependency outside the tasks is finished
+    with pytest.raises(grid.GridError, match="workers"):
+        planning.estimate_wall_seconds(tasks, 0)
+
+
+@pytest.mark.parametrize("path", sorted(GRIDS.glob("*.yml")), ids=lambda path: path.name)
+def test_every_shipped_grid_plans(path: pathlib.Path, author_code_variable: pathlib.Path) -> None:
+    """Each grid file loads and plans (nothing runs); the author's code is planned where listed, never concurrent."""
+    spec = grid.GridSpec.from_yaml(path)
+    tasks = grid.plan(spec)
+    assert tasks and all(dep in {task.path for task in tasks} for task in tasks for dep in task.deps)
+    runs = {(task.path.split("/")[2], task.path.split("/")[3]) for task in tasks if task.path.startswith("runs/")}
+    expected = {
+        (setting, algo)
+        for setting in spec.settings
+        for algo in spec.algorithms
+        if not (algo == planning.AUTHOR_ALGO and setting == "concurrent")
+    }
+    assert runs == expected
+    if planning.AUTHOR_ALGO in spec.algorithms:
+        assert spec.author_code == str(author_code_variable)
+        assert all(task.kind == "author_train" for task in tasks if "/author_bcq/" in task.path)
+
+
+def test_a_missing_copy_of_the_authors_code_says_how_to_get_it(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: pathlib.Path, fake_author_code: pathlib.Path, capsys
+) -> None:
+    monkeypatch.delenv(planning.AUTHOR_CODE_VARIABLE, raising=False)
+    clone = "git clone https://github.com/sfujim/BCQ && git -C BCQ checkout 115f77d"
+    for name in ("hopper_small.yml", "random_small.yml", "noisy_medium_author.yml"):
+        with pytest.raises(grid.GridError, match=r"\$SB3_BCQ_AUTHOR_CODE, which is not set") as error:
+            grid.GridSpec.from_yaml(GRIDS / name)
+        assert clone in str(error.value) and "--author-code DIR" in str(error.value)
+    with pytest.raises(grid.GridError, match=r"holds no BCQ\.py or utils\.py") as error:
+        grid.GridSpec.from_yaml(GRIDS / "hopper_small.yml", author_code=str(tmp_path / "nowhere"))
+    assert clone in str(error.value)
+    with pytest.raises(grid.GridError, match="needs author_code") as error:
+        grid.GridSpec.from_dict({**TINY_GRID, "algorithms": ["author_bcq"]})
+    assert clone in str(error.value)
+    # The command line: --author-code replaces the file's author_code; without a copy, the error and status 2.
+    out = str(tmp_path / "grid")
+    with pytest.raises(SystemExit) as exit_:
+        cli(["grid", str(GRIDS / "random_small.yml"), "--out", out, "--dry-run"])
+    assert exit_.value.code == 2 and clone in capsys.readouterr().err
+    assert cli(["grid", str(GRIDS / "random_small.yml"), "--out", out, "--dry-run", "--author-code",
+                str(fake_author_code), "--workers", "2"]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "author_train 6" in printed and "h on 2 workers" in printed and not (tmp_path / "grid").exists()
+    # ~ and environment variables in a grid's author_code are expanded.
+    monkeypatch.setenv("HOME", str(fake_author_code.parent))
+    spec = grid.GridSpec.from_dict({**TINY_GRID, "algorithms": ["author_bcq"], "author_code": "~/author"})
+    assert spec.author_code == str(fake_author_code)
 
 
 def test_grid_spec_errors_name_the_problem() -> None:
@@ -722,6 +836,20 @@ def test_a_grid_plans_variants_and_the_authors_code(tmp_path: pathlib.Path, fake
                 "author_code": str(fake_author_code),
             }
         )
+    # Beside other settings, the concurrent cells run without the author's code (it has no concurrent mode).
+    mixed = planning.GridSpec.from_dict(
+        {
+            **_spec_dict(),
+            "settings": ["concurrent", "random"],
+            "algorithms": ["bcq", "author_bcq"],
+            "author_code": str(fake_author_code),
+        }
+    )
+    assert sorted(task.path for task in planning.plan(mixed) if task.path.startswith("runs/")) == [
+        "runs/Pendulum-v1/concurrent/bcq/seed_0",
+        "runs/Pendulum-v1/random/author_bcq/seed_0",
+        "runs/Pendulum-v1/random/bcq/seed_0",
+    ]
 
 
 def _spec_dict() -> dict:

@@ -6,7 +6,7 @@
 - :mod:`sb3_bcq.experiments.grid`: running the planned tasks resumably on local workers or Ray, and their status
   (:mod:`sb3_bcq.experiments.folders`: the task folders; :mod:`sb3_bcq.experiments.task`: one task's process);
 - :mod:`sb3_bcq.experiments.figures`: the figures and the summary table;
-- :mod:`sb3_bcq.experiments.scales`: the ``tiny``, ``small`` and ``paper`` sizes.
+- :mod:`sb3_bcq.experiments.scales`: the ``tiny``, ``small``, ``medium`` and ``paper`` sizes.
 
 The command line is ``python -m sb3_bcq.experiments --help`` (one command per figure).
 """

@@ -6,7 +6,9 @@
     python -m sb3_bcq.experiments figure2 --env Hopper-v5 --scale small      # shares figure3's finished runs
     python -m sb3_bcq.experiments figure4 --env Hopper-v5 --scale small
     python -m sb3_bcq.experiments figure5 --scale small                      # Pendulum-v1 and Reacher-v5
-    python -m sb3_bcq.experiments grid sb3_bcq/experiments/grids/hopper_small.yml --out runs/experiments/small
+    python -m sb3_bcq.experiments grid sb3_bcq/experiments/grids/hopper_small.yml --out runs/experiments/small \
+        --author-code ../BCQ          # or SB3_BCQ_AUTHOR_CODE=../BCQ: the author's code, a copy outside this repo
+    python -m sb3_bcq.experiments grid sb3_bcq/experiments/grids/noisy_medium.yml --out runs/experiments/medium
     python -m sb3_bcq.experiments status runs/experiments/small
     python -m sb3_bcq.experiments plot runs/experiments/small --figure figure3
     python -m sb3_bcq.experiments table runs/experiments/small --figure figure3
@@ -17,6 +19,7 @@ A stopped grid (a killed process, a restarted machine) continues where it stoppe
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
 import sys
 from collections.abc import Sequence
@@ -25,7 +28,15 @@ from sb3_bcq.common.arguments import command_line, non_negative_int, positive_in
 from sb3_bcq.experiments.figures import FIGURES, plot_figure, write_table
 from sb3_bcq.experiments.folders import is_done
 from sb3_bcq.experiments.grid import format_status, grid_status, run_grid
-from sb3_bcq.experiments.planning import AUTHOR_ALGO, GridError, GridSpec, plan
+from sb3_bcq.experiments.planning import (
+    AUTHOR_ALGO,
+    AUTHOR_CODE_VARIABLE,
+    GridError,
+    GridSpec,
+    critical_path_seconds,
+    estimate_wall_seconds,
+    plan,
+)
 from sb3_bcq.experiments.scales import SCALES
 from sb3_bcq.experiments.task import run_task
 
@@ -83,8 +94,9 @@ def build_parser() -> argparse.ArgumentParser:
             "--scale",
             choices=sorted(SCALES),
             default="small",
-            help="paper: Appendix C's sizes; small: the stated reduction (see sb3_bcq.experiments.scales); tiny: "
-            "seconds (default: small)",
+            help="paper: Appendix C's sizes; small: the stated reduction (see sb3_bcq.experiments.scales); medium: "
+            "small's data with 45k iterations, sized for one Hopper-v5 setting in 3 h on 2 cores; tiny: seconds "
+            "(default: small)",
         )
         sub.add_argument("--seeds", type=_positive, default=None, help="number of seeds (default: the scale's)")
         sub.add_argument(
@@ -93,9 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("--plot-only", action="store_true", help="plot the finished runs, run nothing")
         sub.add_argument(
             "--author-code",
-            default=None,
-            help="a folder with the author's BCQ.py and utils.py (a copy of github.com/sfujim/BCQ): also run it, as "
-            f"{AUTHOR_ALGO!r}, beside BCQ on the same batches",
+            default=os.environ.get(AUTHOR_CODE_VARIABLE) or None,
+            help="a folder with the author's BCQ.py and utils.py (a copy of github.com/sfujim/BCQ at 115f77d): also "
+            f"run it, as {AUTHOR_ALGO!r}, beside BCQ on the same fixed batches (default: ${AUTHOR_CODE_VARIABLE} "
+            "when set)",
         )
         _add_runner(sub)
 
@@ -104,6 +117,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     grid.add_argument("spec", help="the grid file (YAML), e.g. sb3_bcq/experiments/grids/hopper_small.yml")
     grid.add_argument("--out", required=True, help="the results folder")
+    grid.add_argument(
+        "--author-code",
+        default=None,
+        help=f"the folder of the author's code for the grid's {AUTHOR_ALGO!r} (a copy of github.com/sfujim/BCQ at "
+        f"115f77d, outside this repository), in place of the file's author_code (the shipped grids read "
+        f"${AUTHOR_CODE_VARIABLE})",
+    )
     _add_runner(grid)
 
     for name, text in (("plot", "draw a figure"), ("table", "write a figure's summary table (markdown)")):
@@ -126,7 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _print_plan(report_tasks: list, root: str) -> None:
+def _print_plan(report_tasks: list, root: str, workers: int | None = None) -> None:
     left = [task for task in report_tasks if not is_done(pathlib.Path(root), task.path)]
     kinds: dict[str, int] = {}
     for task in left:
@@ -135,13 +155,27 @@ def _print_plan(report_tasks: list, root: str) -> None:
         f"{len(left)} of {len(report_tasks)} tasks to run: " + ", ".join(f"{k} {n}" for k, n in sorted(kinds.items()))
     )
     print(f"estimated: {sum(task.estimate_s for task in left) / 3600:.1f} CPU-hours (single-core sum)")
+    if left:
+        wall = "" if workers is None else f"{estimate_wall_seconds(left, workers) / 3600:.1f} h on {workers} workers; "
+        print(
+            f"estimated wall clock: {wall}longest chain of dependent tasks {critical_path_seconds(left) / 3600:.1f} h"
+        )
     for task in left:
         print(f"  {task.path}  (~{task.estimate_s / 60:.0f} min)")
 
 
+def _dry_run_workers(spec: GridSpec, args: argparse.Namespace) -> int | None:
+    """The parallel tasks the run would have: --workers, else the local backend's default (None: Ray, no limit)."""
+    if args.workers is not None:
+        return args.workers
+    if args.backend == "ray":
+        return None
+    return max(1, int((os.cpu_count() or 1) // max(spec.num_cpus, 1.0)))
+
+
 def _run(spec: GridSpec, root: str, args: argparse.Namespace) -> bool:
     if args.dry_run:
-        _print_plan(plan(spec), root)
+        _print_plan(plan(spec), root, _dry_run_workers(spec, args))
         return True
     report = run_grid(spec, root, args.backend, args.workers, args.address, args.max_retries)
     print(report.summary())
@@ -187,7 +221,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"wrote {path}\n\n{text}")
             return 0 if ok else 1
         if args.command == "grid":
-            return 0 if _run(GridSpec.from_yaml(args.spec), args.out, args) else 1
+            return 0 if _run(GridSpec.from_yaml(args.spec, author_code=args.author_code), args.out, args) else 1
         if args.command == "plot":
             for path in plot_figure(
                 args.root, args.figure, args.env, args.output, settings=args.settings, algorithms=args.algorithms

@@ -3,7 +3,7 @@
 A grid file (YAML, examples in ``sb3_bcq/experiments/grids/``)::
 
     name: hopper-small
-    scale: small                  # tiny, small or paper (sb3_bcq.experiments.scales)
+    scale: small                  # tiny, small, medium or paper (sb3_bcq.experiments.scales)
     envs: [Hopper-v5]
     settings: [fixed, concurrent, imitation, noisy]     # and random (Appendix B)
     algorithms: [bcq, offline_ddpg, dqn_discretized, bc, vae_bc]
@@ -13,7 +13,7 @@ A grid file (YAML, examples in ``sb3_bcq/experiments/grids/``)::
     max_retries: 1                # a crashed task is retried this many times in one invocation
     variants:                     # further algorithms: a zoo algorithm with some hyper-parameters changed
       bcq_summed_vae: {algo: bcq, hyperparams: {vae_reconstruction: sum}}
-    author_code: /work/author-bcq-115f77d   # enables `author_bcq`: the author's own BCQ.py on the same batches
+    author_code: ${SB3_BCQ_AUTHOR_CODE}     # enables `author_bcq`: the author's own BCQ.py on the same batches
     datasets:                     # further settings: datasets made elsewhere, trained on as they are
       minari_expert: "minari:mujoco/hopper/expert-v0"   # a Minari id, or a dataset folder; {env: source} per env
 
@@ -26,6 +26,13 @@ datasets. Then the training runs, one folder each:
 config written into the folder, the protocol attached with the zoo's ``callback:`` key); a concurrent cell is
 ``run_concurrent`` with that one learner, its behavioural DDPG and
 :class:`~sb3_bcq.experiments.protocol.ConcurrentProtocolCallback`.
+
+**The author's code** (``author_bcq``, :mod:`sb3_bcq.experiments.author_code`) is not part of this repository, so
+a shipped grid names its folder through the environment: ``author_code: ${SB3_BCQ_AUTHOR_CODE}`` (``$VAR``,
+``${VAR}`` and ``~`` are expanded; a relative path is taken from the current directory, as ``datasets`` are), and
+``grid --author-code DIR`` replaces whatever the file says. A grid asking for ``author_bcq`` without a copy of the
+code fails before planning, naming the copy it lacks and how to make one (:data:`AUTHOR_CODE_HINT`). The author's
+code trains on a fixed batch only: a grid's concurrent cells run without ``author_bcq`` (its other settings with it).
 
 Algorithm names are those of :mod:`sb3_bcq.algorithms`, the table the zoo reads too. Every task's parameters are
 plain JSON, so that a task is the same wherever it runs; :mod:`sb3_bcq.experiments.grid` runs them and
@@ -41,6 +48,7 @@ import hashlib
 import json
 import os
 import pathlib
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -88,6 +96,15 @@ SPEC_KEYS = {
 }
 AUTHOR_ALGO = "author_bcq"
 """The algorithm name of the author's own code (:mod:`sb3_bcq.experiments.author_code`) in a grid."""
+AUTHOR_CODE_VARIABLE = "SB3_BCQ_AUTHOR_CODE"
+"""The environment variable the shipped grids read the author's code's folder from (``author_code: ${...}``)."""
+AUTHOR_CODE_COMMIT = "115f77d"
+AUTHOR_CODE_HINT = (
+    f"make a copy of it outside this repository (git clone https://github.com/sfujim/BCQ && git -C BCQ checkout "
+    f"{AUTHOR_CODE_COMMIT}) and give its folder as --author-code DIR or {AUTHOR_CODE_VARIABLE}=DIR, or leave "
+    f"{AUTHOR_ALGO!r} out of the grid's algorithms"
+)
+"""How to get the author's code, for the errors that find it missing."""
 
 
 class GridError(ValueError):
@@ -117,7 +134,7 @@ class GridSpec:
     :param variants: further algorithm names, each a zoo algorithm (``algo``) trained with some of its
         hyper-parameters changed (``hyperparams``, over its zoo config's), e.g. an ablation
     :param author_code: a folder with the author's ``BCQ.py`` and ``utils.py`` (github.com/sfujim/BCQ, outside
-        this repository); enables the algorithm ``author_bcq`` (offline settings only)
+        this repository); enables the algorithm ``author_bcq`` (fixed batches only: concurrent cells run without it)
     :param datasets: further settings, each a dataset made elsewhere (no dataset task): per name, per env, a
         dataset folder (absolute path) or ``minari:<id>``, given to the training runs as their ``--dataset``
     """
@@ -160,18 +177,33 @@ class GridSpec:
         for algo in self.algorithms:
             if algo == AUTHOR_ALGO and not self.author_code:
                 raise GridError(
-                    f"grid {self.name!r}: {AUTHOR_ALGO!r} needs author_code, the folder of the author's code"
+                    f"grid {self.name!r}: {AUTHOR_ALGO!r} needs author_code, the folder of the author's code "
+                    f"(github.com/sfujim/BCQ, not part of this repository): {AUTHOR_CODE_HINT}"
                 )
             if algo not in known:
                 close = difflib.get_close_matches(algo, known, n=1)
                 hint = f" (did you mean {close[0]!r}?)" if close else ""
                 raise GridError(f"grid {self.name!r}: {algo!r} is not an offline algorithm{hint}; known: {known}")
         if AUTHOR_ALGO in self.algorithms:
-            if "concurrent" in self.settings:
-                raise GridError(f"grid {self.name!r}: {AUTHOR_ALGO!r} trains on fixed batches only, not concurrent")
+            assert self.author_code is not None
+            if all(setting == "concurrent" for setting in self.settings):
+                raise GridError(
+                    f"grid {self.name!r}: {AUTHOR_ALGO!r} trains on fixed batches only, and the concurrent setting "
+                    "(a batch that a behavioural DDPG fills as it trains) is this grid's only one"
+                )
+            unset = _unexpanded_variable(self.author_code)
+            if unset is not None:
+                raise GridError(
+                    f"grid {self.name!r}: {AUTHOR_ALGO!r} runs the author's code (github.com/sfujim/BCQ, not part "
+                    f"of this repository), and the grid's author_code {self.author_code!r} names ${unset}, which is "
+                    f"not set: {AUTHOR_CODE_HINT}"
+                )
             missing = [name for name in ("BCQ.py", "utils.py") if not (pathlib.Path(self.author_code) / name).is_file()]
             if missing:
-                raise GridError(f"grid {self.name!r}: author_code {self.author_code!r} holds no {', '.join(missing)}")
+                raise GridError(
+                    f"grid {self.name!r}: author_code {self.author_code!r} holds no {' or '.join(missing)}, so "
+                    f"{AUTHOR_ALGO!r} (the author's code, github.com/sfujim/BCQ) cannot run: {AUTHOR_CODE_HINT}"
+                )
         if not self.seeds or len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
             raise GridError(f"grid {self.name!r}: seeds must be distinct non-negative integers, got {self.seeds}")
         if self.num_cpus <= 0 or self.num_gpus < 0:
@@ -203,10 +235,12 @@ class GridSpec:
         return self.device or ("cuda" if self.num_gpus > 0 else "cpu")
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], where: str = "grid") -> GridSpec:
+    def from_dict(cls, data: dict[str, Any], where: str = "grid", author_code: str | None = None) -> GridSpec:
         """
         :param data: the grid file's mapping
         :param where: names the file in errors
+        :param author_code: the author's code's folder, in place of the mapping's ``author_code`` (a command line's
+            ``--author-code``)
         :return: the spec
         """
         if not isinstance(data, dict):
@@ -251,13 +285,17 @@ class GridSpec:
             device=data.get("device"),
             max_retries=int(data.get("max_retries", 1)),
             variants=dict(data.get("variants") or {}),
-            author_code=None if data.get("author_code") is None else str(data["author_code"]),
+            author_code=expand_path(author_code if author_code is not None else data.get("author_code")),
             datasets=_external_datasets(data.get("datasets") or {}, names("envs"), where),
         )
 
     @classmethod
-    def from_yaml(cls, path: str | os.PathLike) -> GridSpec:
-        """:return: the spec of a grid file"""
+    def from_yaml(cls, path: str | os.PathLike, author_code: str | None = None) -> GridSpec:
+        """
+        :param path: the grid file
+        :param author_code: the author's code's folder, in place of the file's ``author_code``
+        :return: the spec of a grid file
+        """
         path = pathlib.Path(path)
         if not path.is_file():
             raise GridError(f"no grid file at {str(path)!r}")
@@ -265,7 +303,18 @@ class GridSpec:
             data = yaml.safe_load(path.read_text())
         except yaml.YAMLError as error:
             raise GridError(f"{path}: not valid YAML: {error}") from None
-        return cls.from_dict(data, where=str(path))
+        return cls.from_dict(data, where=str(path), author_code=author_code)
+
+
+def expand_path(value: Any) -> str | None:
+    """A path of a grid file with ``~`` and environment variables expanded (an unset variable stays as written)."""
+    return None if value is None else os.path.expanduser(os.path.expandvars(str(value)))
+
+
+def _unexpanded_variable(path: str) -> str | None:
+    """:return: the name of an environment variable left in a path (unset when it was expanded), else None"""
+    match = re.search(r"\$\{?([A-Za-z_][A-Za-z0-9_]*)", path)
+    return None if match is None else match.group(1)
 
 
 def external_source(source: str) -> str:
@@ -477,7 +526,8 @@ def plan(spec: GridSpec) -> list[Task]:
         for setting in spec.settings:
             for index, seed in enumerate(spec.seeds):
                 if setting == "concurrent":
-                    for algo in spec.algorithms:
+                    # The author's code trains on a fixed batch: it has no concurrent mode (planning.py's docstring).
+                    for algo in (algo for algo in spec.algorithms if algo != AUTHOR_ALGO):
                         base, hyperparams = spec.base_algorithm(algo)
                         learner = zoo_block(base, env_id, scale, hyperparams)
                         add(
@@ -559,6 +609,53 @@ def plan(spec: GridSpec) -> list[Task]:
                     )
                     add(run_path(env_id, setting, algo, seed), "train", run, deps, algo=base)
     return list(tasks.values())
+
+
+def estimate_wall_seconds(tasks: Sequence[Task], workers: int) -> float:
+    """
+    The wall clock of a grid's tasks on ``workers`` parallel workers, from their estimates (``estimate_s``): the
+    local scheduler's order (:func:`sb3_bcq.experiments.grid.run_tasks`: ready tasks by :attr:`Task.priority`, as
+    many as there are workers, the next one started when one finishes) played out on the estimated durations. A
+    dependency outside ``tasks`` counts as finished.
+
+    :param tasks: the tasks (:func:`plan`)
+    :param workers: parallel tasks
+    :return: seconds until the last task is estimated to finish
+    """
+    if workers < 1:
+        raise GridError(f"workers must be at least 1, got {workers}")
+    pending = {task.path: task for task in tasks}
+    known, done = set(pending), set()
+    running: list[tuple[float, str]] = []
+    now = 0.0
+    while pending or running:
+        ready = sorted(
+            (task for task in pending.values() if all(dep in done or dep not in known for dep in task.deps)),
+            key=lambda task: task.priority,
+        )
+        for task in ready[: workers - len(running)]:
+            del pending[task.path]
+            running.append((now + task.estimate_s, task.path))
+        if not running:
+            raise GridError(f"tasks wait on tasks that never run: {', '.join(sorted(pending))}")
+        now = min(end for end, _ in running)
+        done.update(path for end, path in running if end == now)
+        running = [(end, path) for end, path in running if end != now]
+    return now
+
+
+def critical_path_seconds(tasks: Sequence[Task]) -> float:
+    """:return: the longest chain of estimated seconds through the tasks' dependencies (the wall clock's floor)"""
+    by_path = {task.path: task for task in tasks}
+    longest: dict[str, float] = {}
+
+    def chain(path: str) -> float:
+        if path not in longest:
+            task = by_path[path]
+            longest[path] = task.estimate_s + max((chain(dep) for dep in task.deps if dep in by_path), default=0.0)
+        return longest[path]
+
+    return max((chain(path) for path in by_path), default=0.0)
 
 
 def record_plan(root: pathlib.Path, tasks: list[Task], spec: GridSpec | None) -> None:

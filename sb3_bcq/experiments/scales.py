@@ -1,4 +1,5 @@
-"""Named experiment sizes: ``tiny`` (tests), ``small`` (a 2-core CPU in a few hours), ``paper`` (Appendix C).
+"""Named experiment sizes: ``tiny`` (tests), ``small`` (a 2-core CPU in hours), ``medium`` (one Hopper-v5 setting
+in at most three hours on 2 cores), ``paper`` (Appendix C).
 
 Every size in a grid comes from one :class:`Scale`; a grid file may override single fields (``overrides:``).
 
@@ -14,46 +15,88 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
 
 ``small``
     A stated reduction that fits all four Hopper-v5 settings (fixed, concurrent, imitation, robust imitation) x the
-    five algorithms (BCQ, offline DDPG, discretized DQN, BC, VAE-BC) on a 2-core CPU in about four and a half hours
-    (measured: 9.1 task-hours for its 50 Hopper-v5 tasks, two at a time; docs/RESULTS.md).
+    five algorithms (BCQ, offline DDPG, discretized DQN, BC, VAE-BC) x **3 seeds** on a 2-core CPU in about seven
+    hours, nine and a half with the author's code beside BCQ (:file:`grids/hopper_small.yml`). (Measured for its
+    earlier two-seed version: 9.1 task-hours for its 50 Hopper-v5 tasks, two at a time; docs/RESULTS.md.)
 
     The arithmetic, with the rates of :data:`RATES` (gradient steps per second, one torch thread, 400-300
-    networks, batch 100, measured on the project's 2-core machine): BCQ 22.7, offline DDPG 66.8, DQN 87, BC 296,
-    VAE-BC 64, together 0.0895 s per iteration for the five; the behavioural DDPG 65 env steps per second (its own
-    training included). (Re-measured on 2026-12-16, on the Intel machine the project now runs on: BCQ 22.2, offline
-    DDPG 51.6, DQN 127, BC 200, VAE-BC 104, together 0.0873 s, within 3% of the arithmetic below.) With S seeds and
-    I iterations:
+    networks, batch 100, measured on the project's 2-core machine after the speed fixes): BCQ 22.2, offline DDPG
+    51.6, DQN 126.9, BC 200.2, VAE-BC 103.8, together 0.0869 s per iteration for the five; the author's BCQ 17.4
+    (0.0575 s); the behavioural DDPG 65 env steps per second (its own training included). With S seeds and I
+    iterations:
 
-    - offline settings (fixed, imitation, noisy): 3 x S x I x 0.0895 s;
-    - concurrent: each cell also runs its own behavioural DDPG, S x I x (0.0895 + 5/65) = S x I x 0.166 s;
+    - offline settings (fixed, imitation, noisy): 3 x S x I x 0.0869 s;
+    - concurrent: each cell also runs its own behavioural DDPG, S x I x (0.0869 + 5/65) = S x I x 0.164 s;
     - data: fixed buffers S x T/65 s, experts K x T/65 s (with ``expert_keep_best``, plus K x T/F evaluations of
       E episodes, ~1 ms per step), imitation and noisy collection ~1 ms per transition;
-    - protocol: BCQ's evaluation (~3 ms per step with its 100 candidates) and true values (~2.7 ms per env-step for
-      the 100 lockstep rollouts) add roughly 15-25% to BCQ's runs; the other algorithms' are negligible.
+    - protocol: the evaluations (ceil(I/5000) of 10 episodes) and true values (ceil(I/true_value_freq) of 100
+      rollouts) at the assumed 500 steps an episode: BCQ's ~3 ms per step with its 100 candidates and ~2.7 ms per
+      env-step of the lockstep rollouts add about 40% to its runs (16 s an evaluation, 135 s a true value); the
+      others' 2 s and 10 s are negligible.
 
-    The issue's example (T = 100k, I = 50k, S = 3) costs 3 x 3 x 50k x 0.0895 + 3 x 50k x 0.166 = 40.3k + 25.0k s
-    of training, plus ~9k s of data and ~8k s of protocol: ~82k CPU-seconds, 11 hours on 2 cores. It does not fit.
+    The issue's example (T = 100k, I = 50k, S = 3) costs 3 x 3 x 50k x 0.0869 + 3 x 50k x 0.164 = 39.1k + 24.6k s
+    of training, plus ~12k s of data and ~12k s of protocol: ~88k CPU-seconds, 12 hours on 2 cores. It does not fit.
     The iterations are what BCQ needs most (in the paper it takes tens of thousands of iterations to reach the
-    behavioural return on the fixed buffer), so seeds go first: ``small`` keeps **2 seeds**, buffers and experts of
-    **100k** transitions (T = 100k env steps for the behavioural and expert DDPGs), **25k iterations** for every
-    algorithm and setting (concurrent: 25k env steps), and 3 experts of which the best 2 are kept (one per seed).
-    Each expert is the best checkpoint of its run (``expert_keep_best``; the paper keeps the final model): a
-    noise-free evaluation every ``expert_eval_freq`` = 5000 env steps, 19 during the run and the final one, 10
-    episodes each, so at most 20 x 10 x 1000 = 200k policy steps per expert at ~1 ms each (a DDPG acting in
-    Hopper, the collection rate of :data:`RATES`): 200 s at worst beside its 1.5k s of training, 100 s with the
-    estimate's 500-step episodes, 0.3k s for the three; keeping a snapshot is a ~2 MB in-memory save (~50 ms) at
-    each improvement. DDPG's evaluations swing (a 100k-step behavioural run scored 1220 at 70k steps and 260 at
-    80k, docs/RESULTS.md), and the experts chosen by their final evaluation scored 241-273, 231-1009 when
-    regenerated.
-    Cost (:func:`estimate_seconds`, summed by ``--dry-run``): offline training with its protocol 16.9k s,
-    concurrent 9.5k s, data 8.4k s (fixed buffers 3.1k, experts 4.9k with their evaluations, collection 0.4k):
-    about 34.8k CPU-seconds, **4.8 hours on 2 cores** with the grid's two workers kept busy. Appendix B's random
-    study (:file:`grids/random_small.yml`, Figure 5) adds about 1.5 hours.
+    behavioural return on the fixed buffer), and seeds what the issue asks for (three, 0-2): ``small`` keeps
+    **3 seeds**, buffers and experts of **100k** transitions (T = 100k env steps for the behavioural and expert
+    DDPGs), **25k iterations** for every algorithm and setting (concurrent: 25k env steps), and 4 experts of which
+    the best 3 are kept, so that each seed imitates its own expert (seed i uses expert i % ``keep_experts``; the
+    paper keeps 5 of 15 for its 5 seeds; with 2 of 3, seeds 0 and 2 would share one and their spread would
+    understate the spread over demonstrators). Each expert is the best checkpoint of its run
+    (``expert_keep_best``; the paper keeps the final model): a noise-free evaluation every ``expert_eval_freq`` =
+    5000 env steps, 19 during the run and the final one, 10 episodes each, so at most 20 x 10 x 1000 = 200k policy
+    steps per expert at ~1 ms each (a DDPG acting in Hopper, the collection rate of :data:`RATES`): 200 s at worst
+    beside its 1.5k s of training, 100 s with the estimate's 500-step episodes, 0.4k s for the four; keeping a
+    snapshot is a ~2 MB in-memory save (~50 ms) at each improvement. DDPG's evaluations swing (a 100k-step
+    behavioural run scored 1220 at 70k steps and 260 at 80k, docs/RESULTS.md), and the experts chosen by their
+    final evaluation scored 241-273, 231-1009 when regenerated.
+    Cost (:func:`estimate_seconds`, summed by ``--dry-run``): per run, BCQ 1126 + 80 + 405 = 1611 s, offline DDPG
+    524 s, DQN 237 s, BC 135 s, VAE-BC 251 s (2758 s a seed and setting); offline training with its protocol
+    3 x 3 x 2758 = 24.8k s, concurrent 14.0k s (BCQ's cell 2.0k s), data 11.8k s (fixed buffers 4.6k, experts
+    6.6k with their evaluations, collection 0.6k): about 50.6k CPU-seconds, **7.0 hours on 2 cores** with the
+    grid's two workers kept busy (the scheduler simulated on these estimates: 7.0 h; the longest chain of dependent
+    tasks, an expert, its ranking, a batch and a BCQ run, 0.9 h). The author's code on the batches of the fixed,
+    imitation and noisy settings (not concurrent: see :mod:`sb3_bcq.experiments.planning`) adds 9 runs of
+    25k/17.4 + 80 + 3 x 160 = 2.0k s (it acts one state at a time): 18.0k s, **9.5 hours** in all. Appendix
+    B's random study (:file:`grids/random_small.yml`, Figure 5, two envs) adds 12.8k s, 1.8 hours, 3.4 with the
+    author's code.
 
     25k iterations are 8% of the paper's 300k. In Figures 3-4 most of BCQ's and the baselines' separation appears
     within the first 50k iterations, so the shape of the comparison should show; the late divergence of DDPG's and
-    DQN's value estimates and anything slower will not. Two seeds give a band, not a standard deviation to trust.
-    The concurrent setting is the most reduced: its behavioural DDPG sees only 25k steps of Hopper.
+    DQN's value estimates and anything slower will not. Three seeds give a band and an IQM, not a standard
+    deviation to trust. The concurrent setting is the most reduced: its behavioural DDPG sees only 25k steps of
+    Hopper.
+
+``medium``
+    One Hopper-v5 setting, robust imitation (Batch 4, ``noisy``: Figure 4, the paper's headline), x the five
+    algorithms x 3 seeds with its data, in at most **three hours on 2 cores** (:file:`grids/noisy_medium.yml`, two
+    workers). It grows the training, not the data. The iterations come first: small's 25k are 8% of the paper's
+    300k, and Figure 4's claims (BCQ far above the noisy demonstrator, "in remarkably few iterations", where the
+    deep RL and the imitation baselines stay poor) are about the learning curves. The data is already
+    close to what the budget allows: the noisy batch is the paper's own size (100k transitions), and the experts
+    lie on every run's critical path, 4 of them two at a time, so each 100k env steps more per expert would put
+    2 x 1538 s = 0.85 h of wall clock before any training (200k-step experts would leave room for small's 25k
+    iterations only: 2.95 h).
+    So every data field is small's (100k-step experts, 4 kept 3, the best checkpoint every 5000 steps, 100k noisy
+    transitions, the same checkpoint cadence): the data tasks are the same tasks as small's, and a finished small
+    grid's ``data/`` copied into a medium folder is reused as it is (the run then takes its training, ~1.9 h).
+
+    The arithmetic (:func:`estimate_seconds` with :data:`RATES`, I = **45k iterations**, 9 evaluations, value
+    estimates every 2500, true values every **15k**: 3, as small has):
+
+    - per seed: BCQ 45k/22.2 = 2027 s + 9 x 16 s + 3 x 135 s = 2576 s; offline DDPG 872 + 18 + 30 = 920 s; DQN
+      355 + 18 + 30 = 403 s; BC 225 + 18 = 243 s; VAE-BC 434 + 18 = 452 s: 4594 s, and **13.8k s** for 3 seeds;
+    - data: 4 experts x (100k/65 = 1538 s + 20 x 10 x 500 steps at 1 ms = 100 s) = 6.55k s, their ranking ~1 s,
+      3 noisy batches of 100k transitions at 1 ms = 0.3k s: **6.9k s**;
+    - total **20.6k CPU-seconds** (5.7 CPU-hours), **2.87 hours with 2 workers**: the experts two at a time
+      (2 x 1638 s), then the batches and the 15 runs, longest first, both workers busy to the end (the scheduler
+      simulated on these estimates, ``--dry-run``: 2.9 h). No task dominates: the longest chain, an expert, its
+      ranking, a batch and a BCQ run, is 1638 + 1 + 100 + 2576 s = 1.2 h.
+    - 50k iterations would need 3.01 h (over), 40k 2.76 h. The author's code (3 runs of 45k/17.4 = 2586 s +
+      144 s + 3 x 160 s = 3.2k s) would add 9.6k CPU-seconds, 1.35 h: 4.2 h, over the budget; the grid leaves it
+      out, and :file:`grids/noisy_medium_author.yml` adds it afterwards in the same folder, on the same batches.
+    - The other settings are not budgeted at this size (concurrent steps follow the iterations, 45k): all four
+      Hopper-v5 settings at ``medium`` would take about 10.8 h on 2 cores.
 
 ``tiny``
     Seconds-long runs for the tests: Pendulum-v1 or InvertedPendulum-v5, a few hundred steps, 32-32 networks.
@@ -240,11 +283,11 @@ SCALES: dict[str, Scale] = {
     "paper": Scale(name="paper", description="Appendix C's sizes: 1M-transition buffers, 300k iterations, 5 seeds"),
     "small": Scale(
         name="small",
-        n_seeds=2,
+        n_seeds=3,
         behavioral_steps=100_000,
         expert_steps=100_000,
-        n_experts=3,
-        keep_experts=2,
+        n_experts=4,
+        keep_experts=3,
         expert_keep_best=True,
         expert_eval_freq=5_000,
         imitation_size=100_000,
@@ -253,7 +296,24 @@ SCALES: dict[str, Scale] = {
         concurrent_steps=25_000,
         true_value_freq=10_000,
         checkpoint_freq=10_000,
-        description="100k-transition buffers, 25k iterations, 2 seeds: four Hopper-v5 settings in ~4.5 h on 2 cores",
+        description="100k-transition buffers, 25k iterations, 3 seeds: four Hopper-v5 settings in ~7 h on 2 cores",
+    ),
+    "medium": Scale(
+        name="medium",
+        n_seeds=3,
+        behavioral_steps=100_000,
+        expert_steps=100_000,
+        n_experts=4,
+        keep_experts=3,
+        expert_keep_best=True,
+        expert_eval_freq=5_000,
+        imitation_size=100_000,
+        noisy_size=100_000,
+        iterations=45_000,
+        concurrent_steps=45_000,
+        true_value_freq=15_000,
+        checkpoint_freq=10_000,
+        description="small's data, 45k iterations, 3 seeds: one Hopper-v5 setting in <= 3 h on 2 cores",
     ),
     "tiny": Scale(
         name="tiny",
@@ -284,7 +344,7 @@ SCALES: dict[str, Scale] = {
 
 def get_scale(name: str | Scale, overrides: dict[str, Any] | None = None) -> Scale:
     """
-    :param name: a scale name (``tiny``, ``small``, ``paper``) or a :class:`Scale`
+    :param name: a scale name (``tiny``, ``small``, ``medium``, ``paper``) or a :class:`Scale`
     :param overrides: fields to change
     :return: the scale
     """
@@ -302,10 +362,11 @@ def _protocol_seconds(algo: str, scale: Scale, iterations: int) -> float:
     act = ACT_SECONDS.get(algo, ACT_SECONDS["default"])
     rollout = ROLLOUT_SECONDS.get(algo, ROLLOUT_SECONDS["default"])
     steps = ASSUMED_EPISODE_STEPS
-    evaluations = iterations // scale.eval_freq if scale.eval_freq else 0
+    # The protocol records every `freq` iterations and after the last one (ProtocolCallback._due): ceil(I / freq).
+    evaluations = -(-iterations // scale.eval_freq) if scale.eval_freq else 0
     seconds = evaluations * scale.n_eval_episodes * steps * act
     if scale.true_value_freq and algo not in ("bc", "vae_bc"):
-        true_values = iterations // scale.true_value_freq + 1
+        true_values = -(-iterations // scale.true_value_freq)
         horizon = min(steps, scale.true_value_max_steps or steps)
         seconds += true_values * scale.n_true_value_pairs * horizon * rollout
     return seconds
