@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -87,6 +89,29 @@ def test_vae_weighting_on_three_action_dimensions(hopper_shaped_buffer, reconstr
     assert reconstruction_loss.item() == pytest.approx(expected_rec.item(), rel=1e-5)
     assert kl.item() == pytest.approx(expected_kl.item(), rel=1e-5)
     assert loss.item() == pytest.approx((expected_rec + expected_kl / 6).item(), rel=1e-5)
+
+
+def test_constructor_settings_reach_the_algorithm(pendulum_buffer, tmp_path):
+    model = make_model(
+        pendulum_buffer, gamma=0.9, stats_window_size=7, tensorboard_log=str(tmp_path), verbose=1, n_value_samples=1
+    )
+    assert model.gamma == 0.9 and model._stats_window_size == 7 and model.verbose == 1
+    assert model.tensorboard_log == str(tmp_path) and model.n_value_samples == 1
+    for weight in (0.0, 1.0):  # both ends of the later variant's soft minimum
+        assert make_model(pendulum_buffer, variant="clipped_double_q", min_q_weight=weight).min_q_weight == weight
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"n_value_samples": 0}, "n_value_samples must be positive, got 0"),
+        ({"min_q_weight": -0.01}, "min_q_weight must lie in [0, 1], got -0.01"),
+        ({"min_q_weight": 1.01}, "min_q_weight must lie in [0, 1], got 1.01"),
+    ],
+)
+def test_bad_algorithm_settings_are_refused_by_name(kwargs, message, pendulum_buffer):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        make_model(pendulum_buffer, **kwargs)
 
 
 def test_vae_weighting_is_validated(pendulum_buffer):

@@ -266,3 +266,14 @@ def test_wrong_env_error_names_the_recorded_env(pendulum_buffer, tmp_path):
     (tmp_path / "data" / "provenance.json").write_text('{"env_id": "Pendulum-v1"}')
     with pytest.raises(DatasetError, match=r"has shape \(4,\) \(the dataset was recorded in Pendulum-v1, its prove"):
         BCQ("MlpPolicy", "InvertedPendulum-v5", replay_buffer=tmp_path / "data" / "replay_buffer.npz")
+
+
+def test_a_one_transition_dataset_is_drawn_and_an_empty_one_refused(pendulum_buffer):
+    one = ReplayBuffer(5, pendulum_buffer.observation_space, pendulum_buffer.action_space, device="cpu")
+    copy_rows(pendulum_buffer, one, [3])
+    dataset = TensorDataset(one, th.device("cpu"), th.Generator().manual_seed(0))
+    assert dataset.draw(4).tolist() == [0, 0, 0, 0]
+    assert th.equal(dataset.sample(2).observations[0], th.as_tensor(pendulum_buffer.observations[3, 0]))
+    empty = ReplayBuffer(5, pendulum_buffer.observation_space, pendulum_buffer.action_space, device="cpu")
+    with pytest.raises(DatasetError, match=r"^the dataset is empty: it holds no transitions$"):
+        TensorDataset(empty, th.device("cpu"), th.Generator()).draw(4)

@@ -121,3 +121,13 @@ def test_one_latent_dimension_and_one_candidate_are_enough():
     assert policy.fixed_latents.shape == (1, 1)
     action = policy.select_action(th.zeros(2, *HOPPER.observation_space.shape))
     assert action.shape == (2, 3)
+
+
+def test_three_hidden_layers_of_different_sizes():
+    """The encoder's heads read its last hidden layer, whatever the depth (400-300 alone hides an index slip)."""
+    policy = make_policy(net_arch=[16, 24, 32], vae_net_arch=[8, 12, 20])
+    assert layer_sizes(policy.vae.encoder) == [8, 12, 20] and layer_sizes(policy.actor.net) == [16, 24, 32, 3]
+    obs, actions = th.zeros(5, *HOPPER.observation_space.shape), th.zeros(5, 3)
+    decoded, mean, log_std = policy.vae(obs, actions)
+    assert decoded.shape == (5, 3) and mean.shape == log_std.shape == (5, 6)
+    assert policy.select_action(obs).shape == (5, 3)
