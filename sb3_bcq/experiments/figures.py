@@ -476,7 +476,9 @@ def plot_panels(
         for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
             handles.setdefault(label, handle)
     if handles:
-        figure.legend(list(handles.values()), list(handles), loc="outside lower center", ncols=min(len(handles), 4))
+        # Two columns of labels per panel at most: a one-panel figure's long labels cut off at its edges otherwise.
+        ncols = min(len(handles), 4, 2 * len(panels))
+        figure.legend(list(handles.values()), list(handles), loc="outside lower center", ncols=ncols)
     if title:
         figure.suptitle(title)
     stem = pathlib.Path(path_stem)
@@ -485,7 +487,7 @@ def plot_panels(
     for suffix in formats:
         path = stem.with_name(f"{stem.name}.{suffix}")
         with atomic_path(path) as tmp:
-            figure.savefig(tmp, format=suffix)
+            figure.savefig(tmp, format=suffix, bbox_inches="tight")
         written.append(path)
     return written
 
