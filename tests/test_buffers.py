@@ -277,3 +277,32 @@ def test_a_one_transition_dataset_is_drawn_and_an_empty_one_refused(pendulum_buf
     empty = ReplayBuffer(5, pendulum_buffer.observation_space, pendulum_buffer.action_space, device="cpu")
     with pytest.raises(DatasetError, match=r"^the dataset is empty: it holds no transitions$"):
         TensorDataset(empty, th.device("cpu"), th.Generator()).draw(4)
+
+
+def test_without_timeout_handling_every_done_is_terminal(pendulum_buffer):
+    """A buffer made with handle_timeout_termination=False ends every episode for real, as SB3's own sampling does."""
+    plain = ReplayBuffer(
+        450,
+        pendulum_buffer.observation_space,
+        pendulum_buffer.action_space,
+        device="cpu",
+        handle_timeout_termination=False,
+    )
+    copy_rows(pendulum_buffer, plain, range(450))
+    assert plain.dones.sum() == 2 and plain.timeouts.sum() == 0  # Pendulum's two time-limit ends
+    packed = TensorDataset(plain, th.device("cpu"), th.Generator()).data[:, -1]
+    np.testing.assert_array_equal(packed.numpy(), plain.dones[:450, 0])
+
+
+@pytest.mark.parametrize("row", [0, 449])
+def test_a_non_finite_value_in_the_first_or_last_row_is_found(pendulum_buffer, row):
+    pendulum_buffer.observations[row, 0, 1] = np.nan
+    with pytest.raises(DatasetError, match="observations hold 1 non-finite"):
+        BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer)
+
+
+def test_a_batch_of_the_whole_dataset_and_actions_at_the_bounds_are_accepted(pendulum_buffer):
+    pendulum_buffer.actions[:2, 0, 0] = [-1.0, 1.0]  # SB3's scaled range is closed
+    model = BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer, policy_kwargs=SMALL_NET, batch_size=450)
+    model.learn(1)
+    assert model.num_timesteps == 1
