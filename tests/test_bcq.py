@@ -91,6 +91,20 @@ def test_vae_weighting_on_three_action_dimensions(hopper_shaped_buffer, reconstr
     assert loss.item() == pytest.approx((expected_rec + expected_kl / 6).item(), rel=1e-5)
 
 
+def test_the_defaults_are_table_1s_and_sb3s(pendulum_buffer, recwarn):
+    model = BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer)
+    assert (model.learning_rate, model.batch_size, model.tau, model.gamma) == (1e-3, 100, 0.005, 0.99)
+    assert (model.n_value_samples, model.variant, model.value_states, model.min_q_weight) == (
+        10,
+        "value",
+        "current",
+        0.75,
+    )
+    assert model.verbose == 0 and model._stats_window_size == 100 and model.cuda_graph is False
+    # On a CPU, nothing about CUDA graphs is said: the warning is for a model saved with them and loaded here.
+    assert not [w for w in recwarn if "cuda_graph" in str(w.message)]
+
+
 def test_constructor_settings_reach_the_algorithm(pendulum_buffer, tmp_path):
     model = make_model(
         pendulum_buffer, gamma=0.9, stats_window_size=7, tensorboard_log=str(tmp_path), verbose=1, n_value_samples=1
