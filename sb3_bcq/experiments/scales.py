@@ -279,40 +279,34 @@ class Scale:
         return record
 
 
+_SMALL = Scale(
+    name="small",
+    n_seeds=3,
+    behavioral_steps=100_000,
+    expert_steps=100_000,
+    n_experts=4,
+    keep_experts=3,
+    expert_keep_best=True,
+    expert_eval_freq=5_000,
+    imitation_size=100_000,
+    noisy_size=100_000,
+    iterations=25_000,
+    concurrent_steps=25_000,
+    true_value_freq=10_000,
+    checkpoint_freq=10_000,
+    description="100k-transition buffers, 25k iterations, 3 seeds: four Hopper-v5 settings in ~7 h on 2 cores",
+)
+
 SCALES: dict[str, Scale] = {
     "paper": Scale(name="paper", description="Appendix C's sizes: 1M-transition buffers, 300k iterations, 5 seeds"),
-    "small": Scale(
-        name="small",
-        n_seeds=3,
-        behavioral_steps=100_000,
-        expert_steps=100_000,
-        n_experts=4,
-        keep_experts=3,
-        expert_keep_best=True,
-        expert_eval_freq=5_000,
-        imitation_size=100_000,
-        noisy_size=100_000,
-        iterations=25_000,
-        concurrent_steps=25_000,
-        true_value_freq=10_000,
-        checkpoint_freq=10_000,
-        description="100k-transition buffers, 25k iterations, 3 seeds: four Hopper-v5 settings in ~7 h on 2 cores",
-    ),
-    "medium": Scale(
+    "small": _SMALL,
+    # small's data (the same data tasks: a finished small grid's data/ is reused), longer training.
+    "medium": dataclasses.replace(
+        _SMALL,
         name="medium",
-        n_seeds=3,
-        behavioral_steps=100_000,
-        expert_steps=100_000,
-        n_experts=4,
-        keep_experts=3,
-        expert_keep_best=True,
-        expert_eval_freq=5_000,
-        imitation_size=100_000,
-        noisy_size=100_000,
         iterations=45_000,
         concurrent_steps=45_000,
         true_value_freq=15_000,
-        checkpoint_freq=10_000,
         description="small's data, 45k iterations, 3 seeds: one Hopper-v5 setting in <= 3 h on 2 cores",
     ),
     "tiny": Scale(
