@@ -54,6 +54,17 @@ def copy_rows(source: ReplayBuffer, target: ReplayBuffer, rows: Iterable[int]) -
         )
 
 
+def make_loss_diverge(model: object, method: str) -> None:
+    """Replace ``model.<method>`` (a loss, or a tuple whose first item is the loss) by one whose loss is NaN."""
+    original = getattr(model, method)
+
+    def diverging(*args):
+        out = original(*args)
+        return (out[0] * np.nan, *out[1:]) if isinstance(out, tuple) else out * np.nan
+
+    setattr(model, method, diverging)
+
+
 def vae_terms_by_hand(
     vae: th.nn.Module, obs: th.Tensor, actions: th.Tensor, reconstruction: str = "mean"
 ) -> tuple[th.Tensor, th.Tensor]:

@@ -23,7 +23,7 @@ from sb3_bcq.baselines.dqn_discretized.policies import QNetwork
 from sb3_bcq.baselines.paper_ddpg import LateActionCritic
 from sb3_bcq.common.buffers import DatasetError, save_npz
 from sb3_bcq.common.vae import vae_loss
-from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer, vae_terms_by_hand
+from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer, make_loss_diverge, vae_terms_by_hand
 
 ALGORITHMS = [OfflineDDPG, OfflineTD3, OfflineSAC, DiscretizedDQN, BC, VAEBC]
 SB3_ALGORITHMS = [OfflineDDPG, OfflineTD3, OfflineSAC]
@@ -251,13 +251,7 @@ def test_non_finite_loss_stops_training(cls, pendulum_buffer):
 def test_a_non_finite_loss_is_named_by_its_logger_key(cls, loss_method, name, pendulum_buffer):
     """The error names the algorithm and the loss as train/ logs it, so that the user knows which update diverged."""
     model = make(cls, pendulum_buffer)
-    original = getattr(model, loss_method)
-
-    def diverging(*args):
-        out = original(*args)
-        return (out[0] * np.nan, *out[1:]) if isinstance(out, tuple) else out * np.nan
-
-    setattr(model, loss_method, diverging)
+    make_loss_diverge(model, loss_method)
     with pytest.raises(
         FloatingPointError, match=rf"^{cls.__name__}: {name} became non-finite \(nan\) at gradient step 1;"
     ):

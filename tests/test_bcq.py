@@ -19,7 +19,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from sb3_bcq import BCQ
 from sb3_bcq.common.utils import _openmp_runtime, denormals_flushed, flush_denormal, set_flush_denormal
 from sb3_bcq.common.vae import vae_loss
-from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer, vae_terms_by_hand
+from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer, make_loss_diverge, vae_terms_by_hand
 
 
 def make_model(buffer, env="Pendulum-v1", **kwargs) -> BCQ:
@@ -450,13 +450,7 @@ def test_seeded_runs_are_reproducible(pendulum_buffer):
 )
 def test_a_non_finite_loss_is_named_by_its_logger_key(variant, method, key, pendulum_buffer):
     model = make_model(pendulum_buffer, variant=variant)
-    original = getattr(model, method)
-
-    def diverging(*args):
-        out = original(*args)
-        return (out[0] * np.nan, *out[1:]) if isinstance(out, tuple) else out * np.nan
-
-    setattr(model, method, diverging)
+    make_loss_diverge(model, method)
     with pytest.raises(FloatingPointError, match=rf"^BCQ: {key} became non-finite \(nan\) at gradient step 1;"):
         model.learn(3)
 
