@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch as th
 from scipy import stats
-from stable_baselines3 import DDPG
+from stable_baselines3 import DDPG, TD3
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
@@ -29,9 +29,11 @@ from sb3_bcq.datasets import (
     PaperDDPGPolicy,
     convert,
     load_dataset,
+    load_expert,
     load_provenance,
     load_sim_states,
     make_behavioral_ddpg,
+    make_expert_td3,
     make_fixed,
     make_imitation,
     make_noisy_expert,
@@ -278,7 +280,7 @@ def test_behavioral_zip_records_its_env_and_evaluation(pendulum_expert: pathlib.
     assert not pendulum_expert.with_name(pendulum_expert.name + ".partial").exists()
     # The paper's selection: the final model, and no setting of the best-checkpoint option in its settings.
     assert sidecar["selection"] == {"kind": "final", "step": 400}
-    assert not {"keep_best", "eval_freq", "n_eval_episodes"} & set(sidecar["settings"])
+    assert not {"keep_best", "eval_freq", "n_eval_episodes", "algo"} & set(sidecar["settings"])
 
 
 def test_imitation_actions_are_the_experts_deterministic_actions(
@@ -717,6 +719,61 @@ def test_experts_ranked_by_their_kept_models(workdir: pathlib.Path) -> None:
         train_experts("Pendulum-v1", 200, out, n_seeds=2, keep=1, keep_best=True, eval_freq=50, **common)
     again = train_experts("Pendulum-v1", 200, out, n_seeds=2, keep=1, keep_best=True, eval_freq=100, **common)
     assert again.ranking == result.ranking
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# TD3 experts (algo="td3"): a stated deviation for scales whose DDPG experts stay weak
+
+
+def test_expert_td3_has_the_td3_papers_settings() -> None:
+    model = make_expert_td3("Hopper-v5", seed=3)
+    assert type(model) is TD3
+    assert (model.policy_delay, model.target_policy_noise, model.target_noise_clip) == (2, 0.2, 0.5)
+    assert (model.learning_rate, model.batch_size, model.tau, model.gamma) == (1e-3, 100, 0.005, 0.99)
+    assert model.train_freq.frequency == 1 and model.train_freq.unit.value == "episode" and model.gradient_steps == -1
+    assert model.learning_starts == paper_learning_starts("Hopper-v5") == 1000
+    sizes = [layer.out_features for layer in model.actor.mu if isinstance(layer, th.nn.Linear)]
+    assert sizes == [400, 300, 3]
+    assert [layer.out_features for layer in model.critic.qf0 if isinstance(layer, th.nn.Linear)] == [400, 300, 1]
+    noise = model.action_noise
+    assert noise.std == 0.1 and noise.warmup_steps == 1000
+    assert make_expert_td3("Hopper-v5", learning_starts=50).learning_starts == 50
+
+
+def test_a_td3_expert_is_saved_loaded_and_resumed_as_td3(workdir: pathlib.Path) -> None:
+    settings = {"seed": 2, "learning_starts": 100, "net_arch": [8], "n_eval_episodes": 1, "progress_bar": False}
+    out = workdir / "td3" / "expert.zip"
+    with pytest.raises(KeyboardInterrupt):
+        train_behavioral("Pendulum-v1", 400, out, checkpoint_freq=200, callback=_Interrupt(250), algo="td3", **settings)
+    state = json.loads((out.with_name(out.name + ".partial") / "checkpoint" / "state.json").read_text())
+    assert state["config"]["algo"] == "td3" and "paper" not in state["config"]
+    with pytest.raises(ValueError, match="algo"):  # a DDPG run does not resume the TD3's checkpoint
+        train_behavioral("Pendulum-v1", 400, out, checkpoint_freq=200, **settings)
+    result = train_behavioral("Pendulum-v1", 400, out, checkpoint_freq=200, algo="td3", **settings)
+    assert type(result.model) is TD3 and result.model.policy_delay == 2
+    record = json.loads(out.with_suffix(".json").read_text())
+    assert record["algo"] == "stable_baselines3.td3.td3.TD3" and record["resumed_at"] == [200]
+    model, env_id, provenance, _ = load_expert(out)
+    assert type(model) is TD3 and env_id == "Pendulum-v1" and provenance["settings"]["algo"] == "td3"
+    # The collectors act with it as with a DDPG expert.
+    noisy = make_noisy_expert(out, 30, workdir / "td3" / "noisy", seed=0, progress_bar=False)
+    assert noisy.provenance["behavioral"]["algo"] == record["algo"]
+    with pytest.raises(ValueError, match="stock DDPG"):
+        train_behavioral("Pendulum-v1", 400, workdir / "td3" / "stock.zip", paper=False, algo="td3", **settings)
+    with pytest.raises(ValueError, match="unknown behavioural algorithm 'sac'"):
+        train_behavioral("Pendulum-v1", 400, workdir / "td3" / "sac.zip", algo="sac", **settings)
+
+
+def test_experts_of_another_algorithm_are_not_ranked_together(workdir: pathlib.Path) -> None:
+    out = workdir / "experts-td3"
+    common = {"learning_starts": 100, "net_arch": [8], "n_eval_episodes": 1, "progress_bar": False}
+    result = train_experts("Pendulum-v1", 200, out, n_seeds=2, keep=1, algo="td3", **common)
+    index = json.loads((out / "experts.json").read_text())
+    assert index["algo"] == "td3" and all(type(load_expert(path)[0]) is TD3 for path in result.kept)
+    (out / "experts.json").unlink()
+    with pytest.raises(ValueError, match="trained with td3, not ddpg"):
+        train_experts("Pendulum-v1", 200, out, n_seeds=2, keep=1, **common)
+    assert train_experts("Pendulum-v1", 200, out, n_seeds=2, keep=1, algo="td3", **common).ranking == result.ranking
 
 
 # ----------------------------------------------------------------------------------------------------------------

@@ -288,6 +288,10 @@ def test_scales_and_the_small_budget(author_code_variable: pathlib.Path) -> None
     assert estimate_seconds("expert", small) == pytest.approx(100_000 / 65 + 20 * 10 * 500 / 1000)
     with pytest.raises(ValueError, match="expert_eval_freq"):
         get_scale("small", {"expert_eval_freq": 0})
+    # Its experts are TD3s, a stated deviation (DDPG's stayed below 1000 at 100k steps); the paper's are DDPGs.
+    assert (small.expert_algo, paper.expert_algo, get_scale("medium").expert_algo) == ("td3", "ddpg", "td3")
+    with pytest.raises(ValueError, match="expert_algo must be one of ddpg, td3, got 'sac'"):
+        get_scale("small", {"expert_algo": "sac"})
 
 
 def test_expert_selection_reaches_the_experts_and_only_them(
@@ -296,16 +300,19 @@ def test_expert_selection_reaches_the_experts_and_only_them(
     from sb3_bcq.experiments import task as task_module
 
     settings = {**TINY_GRID, "settings": ["fixed", "concurrent", "imitation", "noisy"], "algorithms": ["bc"]}
-    keep_best = {**settings, "overrides": {"expert_keep_best": True, "expert_eval_freq": 100}}
+    overrides = {"expert_keep_best": True, "expert_eval_freq": 100, "expert_algo": "td3"}
+    keep_best = {**settings, "overrides": overrides}
     tasks = {task.path: task for task in grid.plan(grid.GridSpec.from_dict(keep_best))}
     final = {task.path: task for task in grid.plan(grid.GridSpec.from_dict(settings))}
     experts = [path for path, task in tasks.items() if task.kind in ("expert", "experts")]
     assert len(experts) == 3
     for path, task in tasks.items():
-        chosen = {key: task.params.get(key) for key in ("keep_best", "eval_freq") if key in task.params}
-        assert chosen == ({"keep_best": True, "eval_freq": 100} if path in experts else {}), path
-        # The final-model selection plans the tasks it planned before the option; the other tasks are untouched.
-        assert not {"keep_best", "eval_freq"} & set(final[path].params)
+        # "algo" is what a task trains: the expert's agent here, the learner in a training run.
+        keys = ("keep_best", "eval_freq", "algo") if path in experts else ("keep_best", "eval_freq")
+        chosen = {key: task.params.get(key) for key in keys if key in task.params}
+        assert chosen == ({"keep_best": True, "eval_freq": 100, "algo": "td3"} if path in experts else {}), path
+        # The paper's final DDPGs plan the tasks they planned before the options; the other tasks are untouched.
+        assert not set(keys) & set(final[path].params)
         assert (task.config_hash != final[path].config_hash) == (path in experts), path
     # The task processes hand the selection to train_behavioral and train_experts.
     calls: dict[str, dict] = {}
@@ -318,7 +325,7 @@ def test_expert_selection_reaches_the_experts_and_only_them(
         grid.write_json(folder / "task.json", tasks[path].to_json())
         task_module.run_task(folder)
     for kind in ("expert", "experts"):
-        assert (calls[kind]["keep_best"], calls[kind]["eval_freq"]) == (True, 100), kind
+        assert (calls[kind]["keep_best"], calls[kind]["eval_freq"], calls[kind]["algo"]) == (True, 100, "td3"), kind
 
 
 def test_plan_stages_datasets_before_runs(author_code_variable: pathlib.Path) -> None:

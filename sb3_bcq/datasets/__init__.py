@@ -18,6 +18,7 @@ from sb3_bcq.datasets.behavioral import (
     LateActionCritic,
     PaperDDPGPolicy,
     make_behavioral_ddpg,
+    make_expert_td3,
     paper_learning_starts,
 )
 from sb3_bcq.datasets.collected import make_imitation, make_noisy_expert, make_random
@@ -55,6 +56,7 @@ __all__ = [
     "load_sim_states",
     "make_behavioral_ddpg",
     "make_discrete",
+    "make_expert_td3",
     "make_fixed",
     "make_imitation",
     "make_noisy_expert",

@@ -41,6 +41,7 @@ from sb3_bcq.common.buffers import DatasetError
 from sb3_bcq.common.evaluation import PAPER_EVAL_EPISODES, PAPER_EVAL_FREQ
 from sb3_bcq.common.files import OutputBusyError
 from sb3_bcq.datasets.arrays import import_npz
+from sb3_bcq.datasets.behavioral import BEHAVIORAL_ALGOS
 from sb3_bcq.datasets.collected import (
     PAPER_NOISY_RANDOM_PROB,
     PAPER_NOISY_SIZE,
@@ -206,6 +207,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=_count,
         default=None,
         help=f"with --keep-best: evaluate every this many env steps (default: {DEFAULT_EVAL_FREQ})",
+    )
+    behavioral.add_argument(
+        "--algo",
+        choices=tuple(BEHAVIORAL_ALGOS),
+        default="ddpg",
+        help="what to train: ddpg (the paper's, default) or td3 (SB3's TD3 with the TD3 paper's settings, for "
+        "experts where DDPG stays weak; a deviation from the paper, recorded in the provenance)",
     )
     _add_common(behavioral, "seed of the DDPG, env and noise; evaluation uses seed + 100")
 
@@ -476,6 +484,7 @@ def run(args: argparse.Namespace) -> str:
             "n_eval_episodes": args.n_eval_episodes,
             "keep_best": args.keep_best,
             "eval_freq": DEFAULT_EVAL_FREQ if args.eval_freq is None else args.eval_freq,
+            "algo": args.algo,
         }
         if args.n_seeds == 1 and pathlib.Path(args.out).suffix == ".zip":
             result = train_behavioral(

@@ -15,6 +15,10 @@ SB3 does not train during the warm-up; the author's code (Fujimoto et al., 2018)
 the start. The first gradient steps therefore come after the episode that crosses ``learning_starts``.
 ``make_behavioral_ddpg(..., paper=False)`` gives SB3's stock DDPG instead (SB3's policy, learning rates, batch 256,
 ``learning_starts=100``, one gradient step per env step), with the same exploration noise.
+
+Experts may instead be SB3's ``TD3`` (:func:`make_expert_td3`, ``algo="td3"`` in :func:`make_behavioral_agent`): a
+stated deviation for scales whose DDPG experts stay weak in their budget (the author advises either for the experts,
+sfujim/BCQ issue #11). The behavioural agents of Batches 1 and 2 are always the paper's DDPG.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3 import DDPG
+from stable_baselines3 import DDPG, TD3
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
 from stable_baselines3.common.type_aliases import GymEnv
@@ -41,6 +45,8 @@ from sb3_bcq.datasets.simstate import SimStateRecorder
 PAPER_LEARNING_STARTS = {"HalfCheetah": 10_000, "Hopper": 1_000, "Walker2d": 1_000}
 # Other envs: the paper does not say; 1k is the value of its two smaller tasks.
 DEFAULT_LEARNING_STARTS = 1_000
+# What a behavioural or expert run trains, by the name its settings record (``algo``; absent: the paper's DDPG).
+BEHAVIORAL_ALGOS: dict[str, type[DDPG] | type[TD3]] = {"ddpg": DDPG, "td3": TD3}
 # Second word of the seed of every noise generator, so that it never shares a stream with the env seeded alike.
 NOISE_STREAM = 0x5B3
 
@@ -230,3 +236,84 @@ def make_behavioral_ddpg(
     settings.update(ddpg_kwargs)
     policy = settings.pop("policy")
     return DDPG(policy, env, seed=seed, device=device, verbose=verbose, **settings)
+
+
+def make_expert_td3(
+    env: GymEnv | str,
+    seed: int | None = None,
+    exploration_std: float = 0.1,
+    learning_starts: int | None = None,
+    buffer_size: int = 1_000_000,
+    net_arch: list[int] | None = None,
+    device: th.device | str = "cpu",
+    verbose: int = 0,
+    **td3_kwargs: Any,
+) -> TD3:
+    """
+    SB3's ``TD3`` with the settings of the TD3 paper (Fujimoto et al., 2018, Table 3 and Section 6.1), which shares
+    the BCQ paper's authors, era and protocol: 400-300 actor and critics, Adam with learning rate 1e-3 for both,
+    batch 100, τ = 0.005, γ = 0.99, target policy noise N(0, 0.2) clipped to ±0.5, policy delay 2, N(0, 0.1)
+    exploration, uniform warm-up steps as the DDPG's (Appendix D's per env), and one training iteration per time
+    step of an episode after it ends, as the DDPG of :func:`make_behavioral_ddpg` trains.
+
+    :param env: the env or its id (an id is made with :func:`make_vec_env`); a single env: it trains after each episode
+    :param seed: seed of the model, the env and the exploration noise
+    :param exploration_std: σ of the Gaussian exploration noise, in the scaled action space (0.1)
+    :param learning_starts: uniformly random warm-up steps (None: :func:`paper_learning_starts`)
+    :param buffer_size: replay buffer rows
+    :param net_arch: hidden sizes of actor and critics (None: 400-300)
+    :param device: torch device
+    :param verbose: SB3 verbosity
+    :param td3_kwargs: further ``TD3`` arguments, applied last
+    :return: an untrained ``stable_baselines3.TD3``
+    """
+    env_id = _env_id(env)
+    if isinstance(env, str):
+        env = make_vec_env(env)
+    if isinstance(env, VecEnv) and env.num_envs != 1:
+        raise ValueError("the expert TD3 trains after each episode, which SB3 allows with one env only")
+    if learning_starts is not None and learning_starts < 0:
+        raise ValueError(f"learning_starts must be non-negative, got {learning_starts}")
+    warmup = paper_learning_starts(env_id or "") if learning_starts is None else learning_starts
+    action_dim = int(np.prod(env.action_space.shape))
+    settings: dict[str, Any] = {
+        "learning_rate": 1e-3,
+        "buffer_size": buffer_size,
+        "learning_starts": warmup,
+        "batch_size": 100,
+        "tau": 0.005,
+        "gamma": 0.99,
+        "train_freq": (1, "episode"),
+        "gradient_steps": -1,
+        "policy_delay": 2,
+        "target_policy_noise": 0.2,
+        "target_noise_clip": 0.5,
+        "action_noise": GaussianNoise(exploration_std, action_dim, warmup_steps=warmup, seed=seed),
+        "policy_kwargs": {"net_arch": PAPER_NET_ARCH if net_arch is None else list(net_arch)},
+    }
+    settings.update(td3_kwargs)
+    return TD3("MlpPolicy", env, seed=seed, device=device, verbose=verbose, **settings)
+
+
+def make_behavioral_agent(env: GymEnv | str, algo: str = "ddpg", **kwargs: Any) -> DDPG | TD3:
+    """
+    The agent a behavioural or expert run trains: :func:`make_behavioral_ddpg` (``"ddpg"``) or
+    :func:`make_expert_td3` (``"td3"``).
+
+    :param env: the env or its id
+    :param algo: a name of :data:`BEHAVIORAL_ALGOS`
+    :param kwargs: the chosen function's arguments
+    """
+    behavioral_class(algo)  # refuses an unknown name
+    return make_expert_td3(env, **kwargs) if algo == "td3" else make_behavioral_ddpg(env, **kwargs)
+
+
+def behavioral_class(algo: str) -> type[DDPG] | type[TD3]:
+    """
+    :param algo: a name of :data:`BEHAVIORAL_ALGOS`
+    :return: the SB3 class that trains it and loads its files
+    :raises ValueError: for another name
+    """
+    if algo not in BEHAVIORAL_ALGOS:
+        raise ValueError(f"unknown behavioural algorithm {algo!r} (known: {', '.join(BEHAVIORAL_ALGOS)})")
+    return BEHAVIORAL_ALGOS[algo]

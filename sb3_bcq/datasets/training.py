@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-from stable_baselines3 import DDPG
+from stable_baselines3 import DDPG, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
@@ -45,9 +45,15 @@ from sb3_bcq.common.files import (
     savez,
     write_json,
 )
-from sb3_bcq.common.model_files import check_model_file
+from sb3_bcq.common.model_files import ModelFileError, check_model_file, qualified_name, read_model_data
 from sb3_bcq.common.utils import flush_denormal
-from sb3_bcq.datasets.behavioral import check_env, make_behavioral_ddpg, make_vec_env, paper_learning_starts
+from sb3_bcq.datasets.behavioral import (
+    behavioral_class,
+    check_env,
+    make_behavioral_agent,
+    make_vec_env,
+    paper_learning_starts,
+)
 from sb3_bcq.datasets.io import file_sha256, package_versions, utc_now
 from sb3_bcq.datasets.simstate import INFO_KEY, SimStateBuffer, SimStateSpec, describe
 
@@ -89,10 +95,17 @@ def ddpg_settings(
     buffer_size: int,
     net_arch: list[int] | None,
     ddpg_kwargs: dict[str, Any] | None,
+    algo: str = "ddpg",
 ) -> dict[str, Any]:
-    """:return: the arguments of :func:`~sb3_bcq.datasets.behavioral.make_behavioral_ddpg` for a run"""
+    """
+    :return: the arguments of :func:`~sb3_bcq.datasets.behavioral.make_behavioral_agent` for a run; ``algo`` only
+        for another agent than the paper's DDPG, whose runs record the settings they always did
+    """
+    behavioral_class(algo)
+    if algo != "ddpg" and not paper:
+        raise ValueError(f"paper=False (--stock) is SB3's stock DDPG; the {algo} expert has settings of its own")
     return {
-        "paper": paper,
+        **({"paper": paper} if algo == "ddpg" else {"algo": algo}),
         "exploration_std": exploration_std,
         "learning_starts": learning_starts,
         "buffer_size": buffer_size,
@@ -186,7 +199,7 @@ class BehavioralRun:
     :param out: the run's output; its checkpoints live in ``<out>.partial``
     :param config: the settings a checkpoint must match to be resumed (:func:`run_config`: ``env_id``, ``steps``
         (env steps = transitions to train for) and ``seed`` (of the model, the env and the noise) among them)
-    :param model_kwargs: arguments of :func:`~sb3_bcq.datasets.behavioral.make_behavioral_ddpg`
+    :param model_kwargs: arguments of :func:`~sb3_bcq.datasets.behavioral.make_behavioral_agent`
     :param checkpoint_freq: checkpoint every this many env steps (0: never)
     :param resume: resume from a checkpoint in ``<out>.partial`` (False: discard it)
     :param device: torch device
@@ -218,7 +231,7 @@ class BehavioralRun:
         self.spec: SimStateSpec = describe(probe)
         probe.close()
         self.record_states = record_states and self.spec.restorable
-        self.model: DDPG
+        self.model: TD3  # the paper's DDPG (an SB3 TD3 subclass) or an expert TD3
         self.states: SimStateBuffer | None = None
         self.resumed_at: list[int] = []
 
@@ -253,14 +266,15 @@ class BehavioralRun:
         state = self._checkpoint_state()
         env = make_vec_env(self.env_id)
         if state is None:
-            self.model = make_behavioral_ddpg(env, seed=self.seed, device=self.device, **self.model_kwargs)
+            self.model = make_behavioral_agent(env, seed=self.seed, device=self.device, **self.model_kwargs)
             if self.record_states:
                 self.states = SimStateBuffer(self.spec, self.model.replay_buffer.buffer_size, 1)
             return
         folder = self.checkpoint_dir
         # buffer_size=1: do not allocate a second full buffer before the checkpointed one replaces it.
-        check_model_file(folder / "model.zip", DDPG)
-        self.model = DDPG.load(folder / "model.zip", env=env, device=self.device, buffer_size=1)
+        agent = behavioral_class(self.model_kwargs.get("algo", "ddpg"))
+        check_model_file(folder / "model.zip", agent)
+        self.model = agent.load(folder / "model.zip", env=env, device=self.device, buffer_size=1)
         self.model.load_replay_buffer(folder / "replay_buffer.pkl")
         self.model.buffer_size = self.model.replay_buffer.buffer_size
         if self.record_states:
@@ -388,13 +402,13 @@ class BestModelKeeper(BaseCallback):
         self._best_zip: bytes | None = None
         self._eval_env: DummyVecEnv | None = None
 
-    def evaluate(self, model: DDPG) -> dict[str, Any]:
+    def evaluate(self, model: TD3) -> dict[str, Any]:
         """:return: the model's evaluation (:func:`~sb3_bcq.common.evaluation.evaluate`), seeded as every other"""
         if self._eval_env is None:
             self._eval_env = make_eval_env(self.env_id)
         return evaluate(model, self._eval_env, self.n_eval_episodes, self.seed)
 
-    def consider(self, model: DDPG, step: int, evaluation: dict[str, Any], snapshot: bool = True) -> bool:
+    def consider(self, model: TD3, step: int, evaluation: dict[str, Any], snapshot: bool = True) -> bool:
         """
         Record an evaluation, and keep the model if it scores better than the kept one (ties keep the earlier).
 
@@ -418,7 +432,7 @@ class BestModelKeeper(BaseCallback):
             self._best_zip = None
         return True
 
-    def restore(self, model: DDPG) -> None:
+    def restore(self, model: TD3) -> None:
         """Give ``model`` the kept model's parameters (policy and optimizers, SB3's ``set_parameters``)."""
         if self._best_zip is None:
             raise RuntimeError("no kept model to restore: the kept model is the model in place")
@@ -435,7 +449,7 @@ class BestModelKeeper(BaseCallback):
             (folder / BEST_MODEL_NAME).write_bytes(self._best_zip)
         return {"history": self.history, "best_step": self.best_step, "best_evaluation": self.best_evaluation}
 
-    def load(self, folder: pathlib.Path, record: dict[str, Any], model: DDPG) -> None:
+    def load(self, folder: pathlib.Path, record: dict[str, Any], model: TD3) -> None:
         self.history = [dict(entry) for entry in record["history"]]
         self.best_step, self.best_evaluation = record["best_step"], record["best_evaluation"]
         self._best_zip = (folder / BEST_MODEL_NAME).read_bytes() if self.best_step is not None else None
@@ -462,7 +476,7 @@ class BehavioralResult:
     """
 
     path: pathlib.Path
-    model: DDPG
+    model: TD3
     evaluation: dict[str, Any]
     selection: dict[str, Any] = field(default_factory=dict)
 
@@ -500,6 +514,7 @@ def train_behavioral(
     ddpg_kwargs: dict[str, Any] | None = None,
     keep_best: bool = False,
     eval_freq: int = DEFAULT_EVAL_FREQ,
+    algo: str = "ddpg",
 ) -> BehavioralResult:
     """
     Train one behavioural DDPG (Appendix D) and save it as an SB3 ``.zip``, with its provenance beside it
@@ -535,6 +550,8 @@ def train_behavioral(
     :param ddpg_kwargs: further ``DDPG`` arguments
     :param keep_best: save the best of the periodic evaluations and the final one (False: the final model)
     :param eval_freq: with ``keep_best``, evaluate every this many env steps (5000)
+    :param algo: ``"ddpg"`` (the paper's behavioural DDPG, or SB3's stock one with ``paper=False``) or ``"td3"``
+        (:func:`~sb3_bcq.datasets.behavioral.make_expert_td3`, for experts; ``ddpg_kwargs`` then go to ``TD3``)
     :return: the path, the model, the saved model's evaluation and how it was chosen
     """
     out = pathlib.Path(out)
@@ -544,7 +561,7 @@ def train_behavioral(
     n_eval_episodes = positive_int("n_eval_episodes", n_eval_episodes)
     exploration_std = standard_deviation("exploration_std", exploration_std)
     buffer_size = min(steps, PAPER_STEPS) if buffer_size is None else positive_int("buffer_size", buffer_size)
-    model_kwargs = ddpg_settings(paper, exploration_std, learning_starts, buffer_size, net_arch, ddpg_kwargs)
+    model_kwargs = ddpg_settings(paper, exploration_std, learning_starts, buffer_size, net_arch, ddpg_kwargs, algo)
     eval_seed = seed + EVAL_SEED_OFFSET
     keeper: BestModelKeeper | None = None
     more: dict[str, Any] = {}
@@ -627,6 +644,7 @@ def train_experts(
     overwrite: bool = False,
     keep_best: bool = False,
     eval_freq: int = DEFAULT_EVAL_FREQ,
+    algo: str = "ddpg",
     **kwargs: Any,
 ) -> ExpertsResult:
     """
@@ -648,10 +666,13 @@ def train_experts(
     :param overwrite: retrain every seed and replace the folder's contents
     :param keep_best: save each seed's best evaluated model rather than its final one
     :param eval_freq: with ``keep_best``, evaluate every this many env steps (5000)
+    :param algo: what each seed trains: ``"ddpg"`` (the paper's) or ``"td3"`` (a stated deviation, see
+        :func:`~sb3_bcq.datasets.behavioral.make_expert_td3`); a saved seed of the other one is refused
     :param kwargs: further arguments of :func:`train_behavioral`
     :return: the ranking and the kept experts
     """
     n_seeds, keep = positive_int("n_seeds", n_seeds), positive_int("keep", keep)
+    behavioral_class(algo)
     wanted = expert_selection(keep_best, positive_int("eval_freq", eval_freq) if keep_best else 0)
     if keep > n_seeds:
         raise ValueError(f"cannot keep {keep} experts out of {n_seeds} seeds")
@@ -674,6 +695,12 @@ def train_experts(
                         f"{str(path)!r} is an expert of another run ({record.get('env_id')}, {record.get('steps')} "
                         "steps)"
                     )
+                trained = (record.get("settings") or {}).get("algo", "ddpg")
+                if trained != algo:
+                    raise ValueError(
+                        f"{str(path)!r} is an expert trained with {trained}, not {algo}: train into another folder, "
+                        "or pass overwrite=True (--overwrite) to retrain every seed"
+                    )
                 found = expert_selection_of(record)
                 if found != wanted:
                     raise ValueError(
@@ -692,6 +719,7 @@ def train_experts(
                     overwrite=overwrite,
                     keep_best=keep_best,
                     eval_freq=eval_freq,
+                    algo=algo,
                     **kwargs,
                 )
                 evaluation, kept_step = result.evaluation, result.selection["step"]
@@ -721,6 +749,7 @@ def train_experts(
             "selection": selection,
             "keep_best": keep_best,
             "eval_freq": eval_freq if keep_best else None,
+            "algo": algo,
             "ranking": ranking,
             "kept": [entry["path"] for entry in ranking[:keep]],
             "versions": package_versions(),
@@ -728,6 +757,19 @@ def train_experts(
         }
         write_json(out / EXPERTS_INDEX, index)
     return ExpertsResult(out, ranking, [out / name for name in index["kept"]])
+
+
+def _expert_class(path: pathlib.Path) -> type[DDPG] | type[TD3]:
+    """
+    The class that trained an expert file, from the provenance it holds (read without unpickling): TD3 for an expert
+    :func:`train_behavioral` trained with ``algo="td3"``, DDPG otherwise (SB3's DDPG also reads a TD3 file).
+    """
+    try:
+        provenance = read_model_data(path).get("behavioral_provenance")
+    except ModelFileError:
+        return DDPG  # check_model_file names the problem
+    trained = provenance.get("algo") if isinstance(provenance, dict) else None
+    return TD3 if trained == qualified_name(TD3) else DDPG
 
 
 def load_expert(
@@ -758,10 +800,11 @@ def load_expert(
             path = path / kept[rank]
         if not path.is_file():
             raise FileNotFoundError(f"no expert at {str(path)!r}")
-        check_model_file(path, DDPG)
+        agent = _expert_class(path)
+        check_model_file(path, agent)
         try:
             # buffer_size=1: acting needs no replay buffer.
-            model = DDPG.load(path, device=device, buffer_size=1)
+            model = agent.load(path, device=device, buffer_size=1)
         except Exception as error:
             raise ValueError(f"{str(path)!r} is not an SB3 DDPG/TD3 model: {error}") from error
     provenance = dict(getattr(model, "behavioral_provenance", None) or {})

@@ -460,10 +460,11 @@ def _behavioral_params(scale: Scale, env_id: str, device: str) -> dict[str, Any]
 def expert_selection_params(scale: Scale) -> dict[str, Any]:
     """
     How the expert tasks choose each expert's saved model, in their parameters (and so their config hash): the
-    best of periodic evaluations with ``expert_keep_best``; nothing for the final model, so that the paper's
-    selection plans the same tasks as before the option existed.
+    best of periodic evaluations with ``expert_keep_best``, and what they train with ``expert_algo`` other than
+    DDPG; nothing for the paper's final DDPG, so that its selection plans the same tasks as before the options existed.
     """
-    return {"keep_best": True, "eval_freq": scale.expert_eval_freq} if scale.expert_keep_best else {}
+    params: dict[str, Any] = {"keep_best": True, "eval_freq": scale.expert_eval_freq} if scale.expert_keep_best else {}
+    return {**params, **({"algo": scale.expert_algo} if scale.expert_algo != "ddpg" else {})}
 
 
 def data_path(env_id: str, setting: str, seed: int) -> str:

@@ -49,7 +49,14 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
     beside its 1.5k s of training, 100 s with the estimate's 500-step episodes, 0.4k s for the four; keeping a
     snapshot is a ~2 MB in-memory save (~50 ms) at each improvement. DDPG's evaluations swing (a 100k-step
     behavioural run scored 1220 at 70k steps and 260 at 80k, docs/RESULTS.md), and the experts chosen by their
-    final evaluation scored 241-273, 231-1009 when regenerated.
+    final evaluation scored 241-273, 231-1009 when regenerated. **The experts are TD3s** (``expert_algo="td3"``,
+    :func:`~sb3_bcq.datasets.behavioral.make_expert_td3`: SB3's TD3 with the TD3 paper's settings, trained like
+    the DDPG), a stated deviation from the paper's DDPG experts that issue 15 allows (the author advises either,
+    sfujim/BCQ issue #11). The DDPG experts of 100k steps, each its best checkpoint, stayed below the 1000 that
+    Batches 3 and 4 need: seeds 1000 and 1001 scored 239 and 865 (2026-12-16, commit 810a4be), and 1002 and 1003,
+    stopped at 30k and 20k steps, had evaluated at 151-211 and 147-995. Longer DDPG training would put 0.2 h of
+    wall clock per 100k steps on every run's critical path with no sign that it would get there (seed 1000 stayed
+    at 160-240 from 10k to 100k steps). Batches 1 and 2 keep the paper's DDPG.
     Cost (:func:`estimate_seconds`, summed by ``--dry-run``): per run, BCQ 1126 + 80 + 405 = 1611 s, offline DDPG
     524 s, DQN 237 s, BC 135 s, VAE-BC 251 s (2758 s a seed and setting); offline training with its protocol
     3 x 3 x 2758 = 24.8k s, concurrent 14.0k s (BCQ's cell 2.0k s), data 11.8k s (fixed buffers 4.6k, experts
@@ -109,6 +116,8 @@ import difflib
 from dataclasses import dataclass
 from typing import Any
 
+from sb3_bcq.datasets.behavioral import BEHAVIORAL_ALGOS
+
 # Appendix C's protocol.
 PAPER_EVAL_FREQ = 5_000
 PAPER_EVAL_EPISODES = 10
@@ -164,6 +173,9 @@ class Scale:
         the imitation and noisy settings (Batches 3 and 4) only: the behavioural DDPGs of the fixed and concurrent
         settings (Batches 1 and 2) stay the paper's, their data every transition they experienced.
     :param expert_eval_freq: env steps between those evaluations (5000)
+    :param expert_algo: what the experts of Batches 3 and 4 train: ``"ddpg"`` (the paper's DDPG) or ``"td3"``
+        (SB3's TD3 with the TD3 paper's settings, :func:`~sb3_bcq.datasets.behavioral.make_expert_td3`: a stated
+        deviation where DDPG's experts stay weak in the scale's budget). Batches 1 and 2 are always DDPG's
     :param expert_first_seed: seed of the first expert, apart from the grid's seeds so that no expert replays a
         behavioural run
     :param imitation_size: Batch 3 transitions (1M)
@@ -195,6 +207,7 @@ class Scale:
     keep_experts: int = 5
     expert_keep_best: bool = False
     expert_eval_freq: int = PAPER_EVAL_FREQ
+    expert_algo: str = "ddpg"
     expert_first_seed: int = 1_000
     imitation_size: int = 1_000_000
     noisy_size: int = 100_000
@@ -245,6 +258,11 @@ class Scale:
             raise ValueError(
                 f"scale {self.name!r}: expert_keep_best must be true or false, got {self.expert_keep_best!r}"
             )
+        if self.expert_algo not in BEHAVIORAL_ALGOS:
+            raise ValueError(
+                f"scale {self.name!r}: expert_algo must be one of {', '.join(BEHAVIORAL_ALGOS)}, "
+                f"got {self.expert_algo!r}"
+            )
         if self.keep_experts > self.n_experts:
             raise ValueError(f"scale {self.name!r}: cannot keep {self.keep_experts} of {self.n_experts} experts")
         if self.true_value_max_steps is not None and self.true_value_max_steps <= 0:
@@ -288,6 +306,7 @@ _SMALL = Scale(
     keep_experts=3,
     expert_keep_best=True,
     expert_eval_freq=5_000,
+    expert_algo="td3",
     imitation_size=100_000,
     noisy_size=100_000,
     iterations=25_000,

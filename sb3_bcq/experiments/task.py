@@ -139,8 +139,11 @@ def _run_author_code(folder: pathlib.Path, params: dict[str, Any], root: pathlib
 
 
 def _expert_selection(params: dict[str, Any]) -> dict[str, Any]:
-    """``keep_best`` and ``eval_freq`` of an expert task or of the experts' selection (absent: the final model)."""
-    return {key: params[key] for key in ("keep_best", "eval_freq") if key in params}
+    """
+    ``keep_best``, ``eval_freq`` and ``algo`` of an expert task or of the experts' selection (absent: the final model
+    of the paper's DDPG).
+    """
+    return {key: params[key] for key in ("keep_best", "eval_freq", "algo") if key in params}
 
 
 def _select_experts(task: Task, folder: pathlib.Path, root: pathlib.Path) -> None:
