@@ -856,6 +856,19 @@ def test_cli_behavioral_keeps_the_best_checkpoint(tmp_path: pathlib.Path, capsys
     assert selection["eval_freq"] == 100 and [entry["step"] for entry in selection["evaluations"]] == [100, 200]
 
 
+def test_cli_behavioral_trains_a_td3_expert(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "experts"
+    argv = ["behavioral", "--env", "Pendulum-v1", "--steps", "200", "--n-seeds", "2", "--keep", "1", "--out", str(out)]
+    common = ["--learning-starts", "100", "--net-arch", "8", "--n-eval-episodes", "1", "--no-progress"]
+    with pytest.raises(SystemExit) as exit_info:
+        main([*argv, *common, "--algo", "sac"])
+    assert exit_info.value.code == 2 and "invalid choice: 'sac'" in capsys.readouterr().err
+    assert main([*argv, *common, "--algo", "td3", "--num-threads", "1"]) == 0
+    assert json.loads((out / "experts.json").read_text())["algo"] == "td3"
+    assert all(type(load_expert(path)[0]) is TD3 for path in out.glob("seed_*.zip"))
+    assert json.loads((out / "seed_0.json").read_text())["settings"]["algo"] == "td3"
+
+
 def test_cli_fixed_and_concurrent(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "fixed"
     argv = ["fixed", "--env", "InvertedPendulum-v5", "--steps", "150", "--learning-starts", "50", "--out", str(out)]
