@@ -276,16 +276,18 @@ def test_scales_and_the_small_budget(author_code_variable: pathlib.Path) -> None
     tasks = grid.plan(spec)
     ranks = {task.path: task.params["rank"] for task in tasks if task.kind in ("imitation_data", "noisy_data")}
     assert sorted(ranks.values()) == [0, 0, 1, 1, 2, 2]
-    # The docstring's arithmetic: all four Hopper-v5 settings x five algorithms x 3 seeds ~7 hours on 2 cores, 9.5
-    # with the author's code beside BCQ.
+    # The docstring's arithmetic: all four Hopper-v5 settings x five algorithms x 3 seeds ~6.3 hours on 2 cores,
+    # 8.8 with the author's code beside BCQ.
     hours = sum(task.estimate_s for task in tasks) / 2 / 3600
     ours = sum(task.estimate_s for task in tasks if task.kind != "author_train") / 2 / 3600
-    assert 6.5 < ours < 7.5 and 9.0 < hours < 10.0, (ours, hours)
+    assert 6.0 < ours < 6.5 and 8.5 < hours < 9.0, (ours, hours)
     assert planning.estimate_wall_seconds(tasks, 2) / 3600 == pytest.approx(hours, rel=0.01)
     assert estimate_seconds("train", small, "bcq") > estimate_seconds("train", small, "bc")
-    # The small scale's experts keep their best checkpoint (20 evaluations of 10 episodes); the paper's the final.
+    # The small scale's experts (200k steps) keep their best checkpoint (40 evaluations of 10 episodes); the paper's
+    # the final.
     assert (small.expert_keep_best, small.expert_eval_freq) == (True, 5000) and not paper.expert_keep_best
-    assert estimate_seconds("expert", small) == pytest.approx(100_000 / 65 + 20 * 10 * 500 / 1000)
+    assert small.expert_steps == 200_000 and small.behavioral_steps == 100_000
+    assert estimate_seconds("expert", small) == pytest.approx(200_000 / 140 + 40 * 10 * 500 / 1000)
     with pytest.raises(ValueError, match="expert_eval_freq"):
         get_scale("small", {"expert_eval_freq": 0})
     # Its experts are TD3s, a stated deviation (DDPG's stayed below 1000 at 100k steps); the paper's are DDPGs.

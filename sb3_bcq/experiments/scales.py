@@ -15,38 +15,40 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
 
 ``small``
     A stated reduction that fits all four Hopper-v5 settings (fixed, concurrent, imitation, robust imitation) x the
-    five algorithms (BCQ, offline DDPG, discretized DQN, BC, VAE-BC) x **3 seeds** on a 2-core CPU in about seven
-    hours, nine and a half with the author's code beside BCQ (:file:`grids/hopper_small.yml`). (Measured for its
-    earlier two-seed version: 9.1 task-hours for its 50 Hopper-v5 tasks, two at a time; docs/RESULTS.md.)
+    five algorithms (BCQ, offline DDPG, discretized DQN, BC, VAE-BC) x **3 seeds** on a 2-core CPU in about six
+    and a quarter hours, eight and three quarters with the author's code beside BCQ (:file:`grids/hopper_small.yml`).
+    (Measured for its earlier two-seed version: 9.1 task-hours for its 50 Hopper-v5 tasks, two at a time;
+    docs/RESULTS.md.)
 
     The arithmetic, with the rates of :data:`RATES` (gradient steps per second, one torch thread, 400-300
     networks, batch 100, measured on the project's 2-core machine after the speed fixes): BCQ 22.2, offline DDPG
     51.6, DQN 126.9, BC 200.2, VAE-BC 103.8, together 0.0869 s per iteration for the five; the author's BCQ 17.4
-    (0.0575 s); the behavioural DDPG 65 env steps per second (its own training included). With S seeds and I
-    iterations:
+    (0.0575 s); the behavioural DDPG and the expert TD3 140 env steps per second (their own training included; 65
+    before subnormals were flushed). With S seeds, I iterations, T behavioural and T_e expert steps:
 
     - offline settings (fixed, imitation, noisy): 3 x S x I x 0.0869 s;
-    - concurrent: each cell also runs its own behavioural DDPG, S x I x (0.0869 + 5/65) = S x I x 0.164 s;
-    - data: fixed buffers S x T/65 s, experts K x T/65 s (with ``expert_keep_best``, plus K x T/F evaluations of
+    - concurrent: each cell also runs its own behavioural DDPG, S x I x (0.0869 + 5/140) = S x I x 0.123 s;
+    - data: fixed buffers S x T/140 s, experts K x T_e/140 s (with ``expert_keep_best``, plus K x T_e/F evaluations of
       E episodes, ~1 ms per step), imitation and noisy collection ~1 ms per transition;
     - protocol: the evaluations (ceil(I/5000) of 10 episodes) and true values (ceil(I/true_value_freq) of 100
       rollouts) at the assumed 500 steps an episode: BCQ's ~3 ms per step with its 100 candidates and ~2.7 ms per
       env-step of the lockstep rollouts add about 40% to its runs (16 s an evaluation, 135 s a true value); the
       others' 2 s and 10 s are negligible.
 
-    The issue's example (T = 100k, I = 50k, S = 3) costs 3 x 3 x 50k x 0.0869 + 3 x 50k x 0.164 = 39.1k + 24.6k s
-    of training, plus ~12k s of data and ~12k s of protocol: ~88k CPU-seconds, 12 hours on 2 cores. It does not fit.
+    The issue's example (T = T_e = 100k, I = 50k, S = 3) costs 3 x 3 x 50k x 0.0869 + 3 x 50k x 0.123 = 39.1k +
+    18.4k s of training, plus ~6k s of data and ~12k s of protocol: ~76k CPU-seconds, 10.5 hours on 2 cores. It does
+    not fit.
     The iterations are what BCQ needs most (in the paper it takes tens of thousands of iterations to reach the
-    behavioural return on the fixed buffer), and seeds what the issue asks for (three, 0-2): ``small`` keeps
-    **3 seeds**, buffers and experts of **100k** transitions (T = 100k env steps for the behavioural and expert
-    DDPGs), **25k iterations** for every algorithm and setting (concurrent: 25k env steps), and 4 experts of which
-    the best 3 are kept, so that each seed imitates its own expert (seed i uses expert i % ``keep_experts``; the
-    paper keeps 5 of 15 for its 5 seeds; with 2 of 3, seeds 0 and 2 would share one and their spread would
-    understate the spread over demonstrators). Each expert is the best checkpoint of its run
+    behavioural return on the fixed buffer), and seeds what the issue asks for (three, 0-2): ``small`` keeps **3
+    seeds**, buffers of **100k** transitions (T = 100k env steps for the behavioural DDPGs), experts of **200k** env
+    steps (T_e; their batches of 100k transitions), **25k iterations** for every algorithm and setting (concurrent: 25k
+    env steps), and 4 experts of which the best 3 are kept, so that each seed imitates its own expert (seed i uses
+    expert i % ``keep_experts``; the paper keeps 5 of 15 for its 5 seeds; with 2 of 3, seeds 0 and 2 would share one and
+    their spread would understate the spread over demonstrators). Each expert is the best checkpoint of its run
     (``expert_keep_best``; the paper keeps the final model): a noise-free evaluation every ``expert_eval_freq`` =
-    5000 env steps, 19 during the run and the final one, 10 episodes each, so at most 20 x 10 x 1000 = 200k policy
-    steps per expert at ~1 ms each (a DDPG acting in Hopper, the collection rate of :data:`RATES`): 200 s at worst
-    beside its 1.5k s of training, 100 s with the estimate's 500-step episodes, 0.4k s for the four; keeping a
+    5000 env steps, 39 during the run and the final one, 10 episodes each, so at most 40 x 10 x 1000 = 400k policy
+    steps per expert at ~1 ms each (an actor in Hopper, the collection rate of :data:`RATES`): 400 s at worst
+    beside its 1.4k s of training, 200 s with the estimate's 500-step episodes, 0.8k s for the four; keeping a
     snapshot is a ~2 MB in-memory save (~50 ms) at each improvement. DDPG's evaluations swing (a 100k-step
     behavioural run scored 1220 at 70k steps and 260 at 80k, docs/RESULTS.md), and the experts chosen by their
     final evaluation scored 241-273, 231-1009 when regenerated. **The experts are TD3s** (``expert_algo="td3"``,
@@ -56,15 +58,17 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
     Batches 3 and 4 need: seeds 1000 and 1001 scored 239 and 865 (2026-12-16, commit 810a4be), and 1002 and 1003,
     stopped at 30k and 20k steps, had evaluated at 151-211 and 147-995. Longer DDPG training would put 0.2 h of
     wall clock per 100k steps on every run's critical path with no sign that it would get there (seed 1000 stayed
-    at 160-240 from 10k to 100k steps). Batches 1 and 2 keep the paper's DDPG.
+    at 160-240 from 10k to 100k steps). The TD3s' best checkpoints at 100k steps scored 1035 and 759 (seeds 1000
+    and 1001, the same commit), also short of 1000, so the experts train for 200k steps. Batches 1 and 2 keep the
+    paper's DDPG.
     Cost (:func:`estimate_seconds`, summed by ``--dry-run``): per run, BCQ 1126 + 80 + 405 = 1611 s, offline DDPG
     524 s, DQN 237 s, BC 135 s, VAE-BC 251 s (2758 s a seed and setting); offline training with its protocol
-    3 x 3 x 2758 = 24.8k s, concurrent 14.0k s (BCQ's cell 2.0k s), data 11.8k s (fixed buffers 4.6k, experts
-    6.6k with their evaluations, collection 0.6k): about 50.6k CPU-seconds, **7.0 hours on 2 cores** with the
-    grid's two workers kept busy (the scheduler simulated on these estimates: 7.0 h; the longest chain of dependent
-    tasks, an expert, its ranking, a batch and a BCQ run, 0.9 h). The author's code on the batches of the fixed,
+    3 x 3 x 2758 = 24.8k s, concurrent 11.0k s (BCQ's cell 1.8k s), data 9.3k s (fixed buffers 2.1k, experts
+    6.5k with their evaluations, collection 0.6k): about 45.0k CPU-seconds, **6.3 hours on 2 cores** with the
+    grid's two workers kept busy (the scheduler simulated on these estimates: 6.3 h; the longest chain of dependent
+    tasks, an expert, its ranking, a batch and a BCQ run, 1.0 h). The author's code on the batches of the fixed,
     imitation and noisy settings (not concurrent: see :mod:`sb3_bcq.experiments.planning`) adds 9 runs of
-    25k/17.4 + 80 + 3 x 160 = 2.0k s (it acts one state at a time): 18.0k s, **9.5 hours** in all. Appendix
+    25k/17.4 + 80 + 3 x 160 = 2.0k s (it acts one state at a time): 18.0k s, **8.8 hours** in all. Appendix
     B's random study (:file:`grids/random_small.yml`, Figure 5, two envs) adds 12.8k s, 1.8 hours, 3.4 with the
     author's code.
 
@@ -82,9 +86,8 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
     deep RL and the imitation baselines stay poor) are about the learning curves. The data is already
     close to what the budget allows: the noisy batch is the paper's own size (100k transitions), and the experts
     lie on every run's critical path, 4 of them two at a time, so each 100k env steps more per expert would put
-    2 x 1538 s = 0.85 h of wall clock before any training (200k-step experts would leave room for small's 25k
-    iterations only: 2.95 h).
-    So every data field is small's (100k-step experts, 4 kept 3, the best checkpoint every 5000 steps, 100k noisy
+    2 x 714 s = 0.4 h of wall clock before any training.
+    So every data field is small's (200k-step TD3 experts, 4 kept 3, the best checkpoint every 5000 steps, 100k noisy
     transitions, the same checkpoint cadence): the data tasks are the same tasks as small's, and a finished small
     grid's ``data/`` copied into a medium folder is reused as it is (the run then takes its training, ~1.9 h).
 
@@ -93,12 +96,12 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
 
     - per seed: BCQ 45k/22.2 = 2027 s + 9 x 16 s + 3 x 135 s = 2576 s; offline DDPG 872 + 18 + 30 = 920 s; DQN
       355 + 18 + 30 = 403 s; BC 225 + 18 = 243 s; VAE-BC 434 + 18 = 452 s: 4594 s, and **13.8k s** for 3 seeds;
-    - data: 4 experts x (100k/65 = 1538 s + 20 x 10 x 500 steps at 1 ms = 100 s) = 6.55k s, their ranking ~1 s,
-      3 noisy batches of 100k transitions at 1 ms = 0.3k s: **6.9k s**;
+    - data: 4 experts x (200k/140 = 1429 s + 40 x 10 x 500 steps at 1 ms = 200 s) = 6.51k s, their ranking ~1 s,
+      3 noisy batches of 100k transitions at 1 ms = 0.3k s: **6.8k s**;
     - total **20.6k CPU-seconds** (5.7 CPU-hours), **2.87 hours with 2 workers**: the experts two at a time
-      (2 x 1638 s), then the batches and the 15 runs, longest first, both workers busy to the end (the scheduler
+      (2 x 1629 s), then the batches and the 15 runs, longest first, both workers busy to the end (the scheduler
       simulated on these estimates, ``--dry-run``: 2.9 h). No task dominates: the longest chain, an expert, its
-      ranking, a batch and a BCQ run, is 1638 + 1 + 100 + 2576 s = 1.2 h.
+      ranking, a batch and a BCQ run, is 1629 + 1 + 100 + 2576 s = 1.2 h.
     - 50k iterations would need 3.01 h (over), 40k 2.76 h. The author's code (3 runs of 45k/17.4 = 2586 s +
       144 s + 3 x 160 s = 3.2k s) would add 9.6k CPU-seconds, 1.35 h: 4.2 h, over the budget; the grid leaves it
       out, and :file:`grids/noisy_medium_author.yml` adds it afterwards in the same folder, on the same batches.
@@ -140,9 +143,10 @@ RATES: dict[str, float] = {
     # The author's early code (sfujim/BCQ 115f77d, sb3_bcq.experiments.author_code): 19.3 steps/s measured on two
     # threads (docs/benchmarks.md, same run); one thread is not measured, and its rate taken as ours scales (0.9x).
     "author_bcq": 17.4,
-    # Behavioural DDPG (Appendix D's, Hopper-v5): env steps per second, its own training included
-    # (benchmarks/bench_datasets.py, README's dataset timings).
-    "behavioral": 65.0,
+    # Behavioural DDPG (Appendix D's, Hopper-v5) or expert TD3: env steps per second, their own training included,
+    # subnormals flushed, two runs sharing the 2 cores: 100k-step experts with 20 evaluations each took 715 and
+    # 723 s (DDPG) and 707 s (TD3), 2026-12-16 (commit 810a4be, an Intel Xeon); before the flush, 65.
+    "behavioral": 140.0,
     # Collecting a dataset with a fixed policy: transitions per second.
     "collect": 1_000.0,
 }
@@ -313,7 +317,7 @@ _SMALL = Scale(
     concurrent_steps=25_000,
     true_value_freq=10_000,
     checkpoint_freq=10_000,
-    description="100k-transition buffers, 25k iterations, 3 seeds: four Hopper-v5 settings in ~7 h on 2 cores",
+    description="100k-transition buffers, 25k iterations, 3 seeds: four Hopper-v5 settings in ~6.3 h on 2 cores",
 )
 
 SCALES: dict[str, Scale] = {

@@ -1,6 +1,6 @@
 # All four settings of Section 3.2 and Appendix C on Hopper-v5 at the `small` scale (Figures 2, 3 and 4):
-# 100k-transition buffers, 25k iterations, 3 seeds (0, 1, 2), each seed imitating its own expert (the best 3 of 4);
-# about 7 hours on 2 cores, 9.5 with the author's code (see sb3_bcq/experiments/scales.py).
+# 100k-transition buffers, 25k iterations, 3 seeds (0, 1, 2), each seed imitating its own expert (the best 3 of 4
+# TD3s of 200k steps, a stated deviation: see scales.py); about 6.3 hours on 2 cores, 8.8 with the author's code.
 #
 # `author_bcq` is the author's early code (github.com/sfujim/BCQ at 115f77d), run unmodified beside ours on the
 # same batches, for the same iterations, under the same protocol. It is not part of this repository: make a copy
