@@ -250,7 +250,7 @@ def make_expert_td3(
     **td3_kwargs: Any,
 ) -> TD3:
     """
-    SB3's ``TD3`` with the settings of the TD3 paper (Fujimoto et al., 2018, Table 3 and Section 6.1), which shares
+    SB3's ``TD3`` with the settings of the TD3 paper (Fujimoto et al., 2018, its evaluation section), which shares
     the BCQ paper's authors, era and protocol: 400-300 actor and critics, Adam with learning rate 1e-3 for both,
     batch 100, τ = 0.005, γ = 0.99, target policy noise N(0, 0.2) clipped to ±0.5, policy delay 2, N(0, 0.1)
     exploration, uniform warm-up steps as the DDPG's (Appendix D's per env), and one training iteration per time
