@@ -6,7 +6,8 @@ what the actions were); it is generated once and cached under ``--cache``.
 
 The **floor** of a configuration is the time of its matrix multiplications alone: the shapes of every ``addmm`` and
 ``mm`` of one training iteration (forward and backward) are recorded with the torch profiler, then the same products
-are timed back to back on random tensors of those shapes, on the same device and thread count.
+are timed back to back on random tensors of those shapes, on the same device and thread count, in 5 rounds of
+which the fastest is the floor.
 
     python benchmarks/bench_training.py --algos bcq bcq_later --threads 1 2 --size 100000 --steps 300 \
         --output docs/benchmarks.md
@@ -21,6 +22,12 @@ weight decay (``bcq_vae_l2``: Appendix B's VAE L2 1e-3, as ``zoo_configs/bcq.yml
 slower. ``--flush on off`` times each configuration with subnormals flushed (the package's default in ``learn()``)
 and without. ``--check-flush`` trains BCQ twice from the same seed, with and without flushing, and reports the largest
 difference of any loss over 200 iterations.
+
+**Where the time goes** (``--profile``): each BCQ configuration is profiled over ``--steps`` iterations after the
+warm-up, with its iteration's phases marked (sampling, each loss of Algorithm 1, the backward passes, the optimizer
+calls, the target update), and two tables are written: time per iteration by phase, and by operator. The
+profiler's own bookkeeping slows the step by itself (its iteration time is reported beside the unprofiled rate), so
+the shares are what to read, not the absolute times.
 """
 
 from __future__ import annotations
@@ -48,6 +55,8 @@ CONFIGS = (
     "bc",
     "vae_bc",
 )
+# The floor is the fastest of this many timed rounds of the products.
+FLOOR_ROUNDS = 5
 # A captured CUDA graph hides its matrix products from the profiler: its floor is its eager twin's (the same math).
 FLOOR_OF = {"bcq_graph": "bcq", "bcq_later_graph": "bcq_later"}
 
@@ -159,11 +168,16 @@ def matmul_floor(train: Callable[[int], None], device: str, repeats: int) -> flo
     for _ in range(5):
         run()
     sync()
-    start = time.perf_counter()
-    for _ in range(repeats):
-        run()
-    sync()
-    return (time.perf_counter() - start) / repeats
+    # The best of several rounds: one round's time moved by 1.3-1.7x between runs on a quiet machine (2026-12-16),
+    # and a floor is what the products can do, not what they did once.
+    rounds = []
+    for _ in range(FLOOR_ROUNDS):
+        start = time.perf_counter()
+        for _ in range(max(repeats // FLOOR_ROUNDS, 2)):
+            run()
+        sync()
+        rounds.append((time.perf_counter() - start) / max(repeats // FLOOR_ROUNDS, 2))
+    return min(rounds)
 
 
 def worker(args: argparse.Namespace) -> None:
@@ -277,6 +291,83 @@ def check_flush(dataset: Path, iterations: int = 200, threads: int = 1) -> dict[
     return {"iterations": iterations, "max_abs": float(difference.max()), "max_rel": float((difference / scale).max())}
 
 
+# What --profile marks in an iteration of BCQ: the model's methods (each loss of Algorithm 1, the target update)
+# and, around them, the sampling, the backward passes and the optimizer calls.
+PROFILED_METHODS = ("vae_loss", "critic_loss", "perturbation_loss", "value_loss", "update_target")
+
+
+def profile_phases(config: str, dataset: Path, steps: int, warmup: int, threads: int) -> dict:
+    """
+    Profile ``steps`` iterations of a BCQ configuration with each phase of the iteration marked.
+
+    :return: the unprofiled and profiled seconds per iteration, the CPU time per iteration of each phase and of
+        each operator (self time), and each operator's calls per iteration
+    """
+    import torch as th
+    from torch.profiler import ProfilerActivity, profile, record_function
+
+    import sb3_bcq.common.offline as offline
+    from sb3_bcq.common.buffers import TensorDataset
+    from sb3_bcq.common.utils import flush_denormal
+
+    def marked(name: str, function: Callable) -> Callable:
+        def call(*args, **kwargs):
+            with record_function(f"phase::{name}"):
+                return function(*args, **kwargs)
+
+        return call
+
+    th.set_num_threads(threads)
+    train = trainer(config, dataset, "cpu", None)
+    model = train.__closure__[0].cell_contents  # the BCQ whose train() the lambda calls
+    for name in PROFILED_METHODS:
+        setattr(model, name, marked(name, getattr(model, name)))
+    # The phases outside the model's methods, patched in this process only.
+    TensorDataset.sample = marked("sampling", TensorDataset.sample)
+    offline.step_optimizers = marked("optimizer calls", offline.step_optimizers)
+    offline.zero_grads = marked("optimizer calls", offline.zero_grads)
+    th.autograd.backward = marked("backward", th.autograd.backward)
+    with flush_denormal(True):
+        train(warmup)
+        start = time.perf_counter()
+        train(steps)
+        plain = (time.perf_counter() - start) / steps
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            start = time.perf_counter()
+            train(steps)
+            profiled = (time.perf_counter() - start) / steps
+    phases: dict[str, float] = {}
+    operators: dict[str, list[float]] = {}
+    for event in prof.key_averages():
+        if event.key.startswith("phase::"):
+            phases[event.key.removeprefix("phase::")] = event.cpu_time_total / 1e6 / steps
+        elif event.key.startswith("aten::"):
+            operators[event.key] = [event.self_cpu_time_total / 1e6 / steps, event.count / steps]
+    return {"config": config, "threads": threads, "plain_s": plain, "profiled_s": profiled, "phases": phases,
+            "operators": operators}  # fmt: skip
+
+
+def profile_tables(result: dict, top: int = 15) -> list[str]:
+    """Markdown tables of :func:`profile_phases`: by phase (nested phases inside their callers), then by operator."""
+    profiled = result["profiled_s"]
+    lines = [
+        f"`{result['config']}`, {result['threads']} thread(s): {1 / result['plain_s']:.1f} steps/s unprofiled, "
+        f"{1 / profiled:.1f} profiled ({profiled * 1e3:.2f} ms an iteration).",
+        "",
+        "| phase | ms / iteration | share of the profiled iteration |",
+        "|---|---|---|",
+    ]
+    for name, seconds in sorted(result["phases"].items(), key=lambda item: -item[1]):
+        lines.append(f"| {name} | {seconds * 1e3:.2f} | {seconds / profiled:.0%} |")
+    lines += ["", "| operator (self time) | ms / iteration | calls / iteration | share |", "|---|---|---|---|"]
+    ranked = sorted(result["operators"].items(), key=lambda item: -item[1][0])
+    for name, (seconds, calls) in ranked[:top]:
+        lines.append(f"| {name} | {seconds * 1e3:.2f} | {calls:.0f} | {seconds / profiled:.0%} |")
+    rest = sum(seconds for _, (seconds, _) in ranked[top:])
+    lines.append(f"| the other {len(ranked) - top} operators | {rest * 1e3:.2f} | | {rest / profiled:.0%} |")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algos", nargs="+", default=["bcq", "bcq_later"], choices=CONFIGS)
@@ -291,6 +382,7 @@ def main() -> None:
         "--flush", nargs="+", default=["on"], choices=("on", "off"), help="subnormals flushed (on, the default) or not"
     )
     parser.add_argument("--check-flush", action="store_true", help="losses with and without flushing, then exit")
+    parser.add_argument("--profile", action="store_true", help="time per iteration by phase and by operator (BCQ)")
     parser.add_argument("--learn", action="store_true", help="time learn() (per-step loop) instead of train(n)")
     parser.add_argument("--author-code", default=None, help="folder with the author's BCQ.py and utils.py")
     parser.add_argument("--cache", default="benchmarks/.cache", help="folder for the generated dataset")
@@ -302,6 +394,9 @@ def main() -> None:
     args = parser.parse_args()
     args.steps = args.steps or (20_000 if args.long else 300)
     args.chunks = args.chunks or (20 if args.long else 3)
+    if args.worker and args.profile:
+        print(json.dumps(profile_phases(args.config, Path(args.dataset), args.steps, args.warmup, args.threads[0])))
+        return
     if args.worker:
         args.threads, args.flush = args.threads[0], args.flush[0]
         worker(args)
@@ -324,6 +419,9 @@ def main() -> None:
         if args.output:
             with open(args.output, "a") as handle:
                 handle.write("\n" + text)
+        return
+    if args.profile:
+        profile_report(args, dataset)
         return
     rows = []
     for device in args.devices:
@@ -352,6 +450,32 @@ def main() -> None:
         "",
         *table(rows),
     ]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.output:
+        with open(args.output, "a") as handle:
+            handle.write("\n" + text)
+
+
+def profile_report(args: argparse.Namespace, dataset: Path) -> None:
+    """``--profile``: each BCQ configuration of ``--algos`` in its own process, at each of ``--threads``."""
+    lines = [
+        f"### {time.strftime('%Y-%m-%d')} · commit {commit()} · where the time goes",
+        "",
+        f"Machine: {machine()}. Dataset: Hopper-v5, {args.size} transitions, batch 100; {args.steps} profiled "
+        f"iterations after {args.warmup} warm-up and {args.steps} unprofiled ones; subnormals flushed.",
+        f"Command: `python benchmarks/bench_training.py {' '.join(sys.argv[1:])}`",
+    ]
+    for threads in args.threads:
+        for config in args.algos:
+            if not config.startswith("bcq") or config.endswith("_graph"):
+                raise SystemExit(f"--profile marks BCQ's phases; {config!r} is not an eager BCQ configuration")
+            command = [
+                sys.executable, __file__, "--worker", "--profile", "--config", config, "--threads", str(threads),
+                "--dataset", str(dataset), "--steps", str(args.steps), "--warmup", str(args.warmup),
+            ]  # fmt: skip
+            result = json.loads(subprocess.check_output(command, text=True).strip().splitlines()[-1])
+            lines += ["", *profile_tables(result)]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.output:
