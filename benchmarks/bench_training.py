@@ -42,6 +42,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 CONFIGS = (
     "bcq",
@@ -98,6 +99,19 @@ def trainer(
 
     :param flush: ``learn()``'s own subnormal flushing (``model.flush_denormal``)
     """
+    if config == "author":
+        if author_code is None:
+            raise ValueError("the 'author' configuration needs --author-code")
+        return author_trainer(dataset, author_code)
+    model = make_model(config, dataset, device)
+    model.flush_denormal = flush
+    if learn:
+        return lambda steps: model.learn(steps, reset_num_timesteps=False, log_interval=1000)
+    return lambda steps: model.train(gradient_steps=steps, batch_size=100)
+
+
+def make_model(config: str, dataset: Path, device: str) -> Any:
+    """The model of one of this package's configurations (not ``author``), trained on ``dataset`` from seed 0."""
     from sb3_bcq import BC, BCQ, VAEBC, DiscretizedDQN, OfflineDDPG
 
     if config == "offline_ddpg":
@@ -121,16 +135,9 @@ def trainer(
         model = BCQ(
             "MlpPolicy", None, replay_buffer=dataset, device=device, seed=0, variant="clipped_double_q", cuda_graph=True
         )
-    elif config == "author":
-        if author_code is None:
-            raise ValueError("the 'author' configuration needs --author-code")
-        return author_trainer(dataset, author_code)
     else:
         raise ValueError(f"unknown configuration {config!r}; known: {CONFIGS}")
-    model.flush_denormal = flush
-    if learn:
-        return lambda steps: model.learn(steps, reset_num_timesteps=False, log_interval=1000)
-    return lambda steps: model.train(gradient_steps=steps, batch_size=100)
+    return model
 
 
 def dataset_megabytes(path: Path) -> float:
@@ -318,8 +325,7 @@ def profile_phases(config: str, dataset: Path, steps: int, warmup: int, threads:
         return call
 
     th.set_num_threads(threads)
-    train = trainer(config, dataset, "cpu", None)
-    model = train.__closure__[0].cell_contents  # the BCQ whose train() the lambda calls
+    model = make_model(config, dataset, "cpu")
     for name in PROFILED_METHODS:
         setattr(model, name, marked(name, getattr(model, name)))
     # The phases outside the model's methods, patched in this process only.
@@ -328,13 +334,13 @@ def profile_phases(config: str, dataset: Path, steps: int, warmup: int, threads:
     offline.zero_grads = marked("optimizer calls", offline.zero_grads)
     th.autograd.backward = marked("backward", th.autograd.backward)
     with flush_denormal(True):
-        train(warmup)
+        model.train(warmup, batch_size=100)
         start = time.perf_counter()
-        train(steps)
+        model.train(steps, batch_size=100)
         plain = (time.perf_counter() - start) / steps
         with profile(activities=[ProfilerActivity.CPU]) as prof:
             start = time.perf_counter()
-            train(steps)
+            model.train(steps, batch_size=100)
             profiled = (time.perf_counter() - start) / steps
     phases: dict[str, float] = {}
     operators: dict[str, list[float]] = {}
@@ -348,7 +354,7 @@ def profile_phases(config: str, dataset: Path, steps: int, warmup: int, threads:
 
 
 def profile_tables(result: dict, top: int = 15) -> list[str]:
-    """Markdown tables of :func:`profile_phases`: by phase (nested phases inside their callers), then by operator."""
+    """Markdown tables of :func:`profile_phases`: by phase, then by operator (self time, the largest ``top``)."""
     profiled = result["profiled_s"]
     lines = [
         f"`{result['config']}`, {result['threads']} thread(s): {1 / result['plain_s']:.1f} steps/s unprofiled, "
