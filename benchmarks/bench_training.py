@@ -177,13 +177,14 @@ def matmul_floor(train: Callable[[int], None], device: str, repeats: int) -> flo
     sync()
     # The best of several rounds: one round's time moved by 1.3-1.7x between runs on a quiet machine (2026-12-16),
     # and a floor is what the products can do, not what they did once.
+    per_round = max(repeats // FLOOR_ROUNDS, 2)
     rounds = []
     for _ in range(FLOOR_ROUNDS):
         start = time.perf_counter()
-        for _ in range(max(repeats // FLOOR_ROUNDS, 2)):
+        for _ in range(per_round):
             run()
         sync()
-        rounds.append((time.perf_counter() - start) / max(repeats // FLOOR_ROUNDS, 2))
+        rounds.append((time.perf_counter() - start) / per_round)
     return min(rounds)
 
 
@@ -374,6 +375,14 @@ def profile_tables(result: dict, top: int = 15) -> list[str]:
     return lines
 
 
+def report(text: str, output: str | None) -> None:
+    """Print a report and, with ``--output``, append it to that markdown file."""
+    print(text)
+    if output:
+        with open(output, "a") as handle:
+            handle.write("\n" + text)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algos", nargs="+", default=["bcq", "bcq_later"], choices=CONFIGS)
@@ -421,10 +430,7 @@ def main() -> None:
             f"batches, with subnormals flushed and without: the largest difference of any loss at any iteration is "
             f"{result['max_abs']:.3g} (relative {result['max_rel']:.3g}).\n"
         )
-        print(text)
-        if args.output:
-            with open(args.output, "a") as handle:
-                handle.write("\n" + text)
+        report(text, args.output)
         return
     if args.profile:
         profile_report(args, dataset)
@@ -457,14 +463,14 @@ def main() -> None:
         *table(rows),
     ]
     text = "\n".join(lines) + "\n"
-    print(text)
-    if args.output:
-        with open(args.output, "a") as handle:
-            handle.write("\n" + text)
+    report(text, args.output)
 
 
 def profile_report(args: argparse.Namespace, dataset: Path) -> None:
     """``--profile``: each BCQ configuration of ``--algos`` in its own process, at each of ``--threads``."""
+    for config in args.algos:
+        if not config.startswith("bcq") or config.endswith("_graph"):
+            raise SystemExit(f"--profile marks BCQ's phases; {config!r} is not an eager BCQ configuration")
     lines = [
         f"### {time.strftime('%Y-%m-%d')} · commit {commit()} · where the time goes",
         "",
@@ -474,8 +480,6 @@ def profile_report(args: argparse.Namespace, dataset: Path) -> None:
     ]
     for threads in args.threads:
         for config in args.algos:
-            if not config.startswith("bcq") or config.endswith("_graph"):
-                raise SystemExit(f"--profile marks BCQ's phases; {config!r} is not an eager BCQ configuration")
             command = [
                 sys.executable, __file__, "--worker", "--profile", "--config", config, "--threads", str(threads),
                 "--dataset", str(dataset), "--steps", str(args.steps), "--warmup", str(args.warmup),
@@ -483,10 +487,7 @@ def profile_report(args: argparse.Namespace, dataset: Path) -> None:
             result = json.loads(subprocess.check_output(command, text=True).strip().splitlines()[-1])
             lines += ["", *profile_tables(result)]
     text = "\n".join(lines) + "\n"
-    print(text)
-    if args.output:
-        with open(args.output, "a") as handle:
-            handle.write("\n" + text)
+    report(text, args.output)
 
 
 if __name__ == "__main__":
