@@ -89,7 +89,10 @@ Every size in a grid comes from one :class:`Scale`; a grid file may override sin
     2 x 714 s = 0.4 h of wall clock before any training.
     So every data field is small's (200k-step TD3 experts, 4 kept 3, the best checkpoint every 5000 steps, 100k noisy
     transitions, the same checkpoint cadence): the data tasks are the same tasks as small's, and a finished small
-    grid's ``data/`` copied into a medium folder is reused as it is (the run then takes its training, ~1.9 h).
+    grid's ``data/`` copied into a medium folder is reused as it is (the run then takes its training, ~1.9 h
+    estimated). Measured (docs/RESULTS.md, issue 15): from small's copied data the 15 runs took 50 minutes of wall
+    clock on the 2-core Intel Xeon (BCQ 907 s a run with the other core busy), so :data:`RATES` overstate this
+    machine's times by about 2x and the estimates below are upper bounds.
 
     The arithmetic (:func:`estimate_seconds` with :data:`RATES`, I = **45k iterations**, 9 evaluations, value
     estimates every 2500, true values every **15k**: 3, as small has):
