@@ -45,6 +45,7 @@ from sb3_bcq.common.buffers import (
     load_buffer,
     resolve_dataset_path,
 )
+from sb3_bcq.common.offline import ONLINE_ONLY_ARGUMENTS
 from sb3_bcq.datasets.io import PROVENANCE_NAME
 
 
@@ -86,21 +87,9 @@ COMMAND_LINE_KEYS = {
     "_init_setup_model": "(internal to SB3's load)",
 }
 
-# Keys that only mean something when the algorithm collects its own data.
-ONLINE_ONLY_KEYS = frozenset(
-    {
-        "learning_starts",
-        "train_freq",
-        "gradient_steps",
-        "action_noise",
-        "noise_type",
-        "noise_std",
-        "buffer_size",
-        "optimize_memory_usage",
-        "replay_buffer_class",
-        "replay_buffer_kwargs",
-    }
-)
+# Keys that only mean something when the algorithm collects its own data: the algorithms' own list, and the
+# manager's exploration-noise keys.
+ONLINE_ONLY_KEYS = frozenset({*ONLINE_ONLY_ARGUMENTS, "noise_type", "noise_std"})
 
 # Keys whose string values rl_zoo3 would eval(); we read them with safe_literal instead.
 LITERAL_STRING_KEYS = ("policy_kwargs", "replay_buffer_kwargs", "monitor_kwargs", "normalize")

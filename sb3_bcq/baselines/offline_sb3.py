@@ -21,7 +21,6 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import DDPG, DQN, SAC, TD3
 from stable_baselines3.common.base_class import maybe_make_env
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import FloatSchedule, polyak_update, update_learning_rate
@@ -40,7 +39,6 @@ from sb3_bcq.common.offline import (
     NO_COLLECTION_ARGUMENTS,
     OfflineAlgorithm,
     check_offline_spaces,
-    reject_online_arguments,
 )
 
 DEFAULT_NET_ARCH = [400, 300]  # Figure 6
@@ -104,7 +102,8 @@ class OfflineOffPolicyAlgorithm(OfflineAlgorithm):
         dataset = self._training_data(batch_size)
         buffer, self.replay_buffer = self.replay_buffer, _DatasetSampler(dataset)
         try:
-            super().train(gradient_steps, batch_size)  # type: ignore[misc]
+            # SB3's own train(), past OfflineAlgorithm's loop in the bases: these algorithms keep their update.
+            super(OfflineAlgorithm, self).train(gradient_steps, batch_size)  # type: ignore[misc]
         finally:
             self.replay_buffer = buffer
         self._check_finite(gradient_steps)
@@ -153,9 +152,6 @@ _COMMON_PARAMS = """
     :param gamma: discount factor γ (0.99, Table 1)"""
 
 _TAIL_PARAMS = """
-    :param learning_starts: rejected; only online algorithms wait before learning
-    :param train_freq: rejected; offline, every time step is a gradient step
-    :param action_noise: rejected; offline training never explores
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: arguments of the policy (``net_arch``: 400-300, Figure 6)
@@ -198,9 +194,6 @@ class OfflineDDPG(OfflineOffPolicyAlgorithm, DDPG):
         batch_size: int = 100,
         tau: float = 0.005,
         gamma: float = 0.99,
-        learning_starts: int | None = None,
-        train_freq: int | tuple[int, str] | None = None,
-        action_noise: ActionNoise | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -209,7 +202,6 @@ class OfflineDDPG(OfflineOffPolicyAlgorithm, DDPG):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
         env = _made_env(env, verbose, type(self))
         policy_kwargs = dict(policy_kwargs or {})  # DDPG adds n_critics=1 to it: leave the caller's dict alone
         policy_class = self.policy_aliases.get(policy, policy) if isinstance(policy, str) else policy
@@ -274,9 +266,6 @@ class OfflineTD3(OfflineOffPolicyAlgorithm, TD3):
         policy_delay: int = 2,
         target_policy_noise: float = 0.2,
         target_noise_clip: float = 0.5,
-        learning_starts: int | None = None,
-        train_freq: int | tuple[int, str] | None = None,
-        action_noise: ActionNoise | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -285,7 +274,6 @@ class OfflineTD3(OfflineOffPolicyAlgorithm, TD3):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
         env = _made_env(env, verbose, type(self))
         super().__init__(
             policy=policy,
@@ -342,9 +330,6 @@ class OfflineSAC(OfflineOffPolicyAlgorithm, SAC):
         ent_coef: str | float = "auto",
         target_update_interval: int = 1,
         target_entropy: str | float = "auto",
-        learning_starts: int | None = None,
-        train_freq: int | tuple[int, str] | None = None,
-        action_noise: ActionNoise | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -353,7 +338,6 @@ class OfflineSAC(OfflineOffPolicyAlgorithm, SAC):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
         env = _made_env(env, verbose, type(self))
         super().__init__(
             policy=policy,
@@ -424,9 +408,6 @@ class OfflineDQN(OfflineOffPolicyAlgorithm, DQN):
         gamma: float = 0.99,
         target_update_interval: int = 1,
         max_grad_norm: float = 10.0,
-        learning_starts: int | None = None,
-        train_freq: int | tuple[int, str] | None = None,
-        action_noise: ActionNoise | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -435,7 +416,6 @@ class OfflineDQN(OfflineOffPolicyAlgorithm, DQN):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
         if target_update_interval < 1:
             raise ValueError(f"target_update_interval must be positive, got {target_update_interval}")
         env = _made_env(env, verbose, type(self))

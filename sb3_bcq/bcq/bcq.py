@@ -11,7 +11,6 @@ from typing import Any, ClassVar, Literal
 
 import torch as th
 import torch.nn.functional as F
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
@@ -19,7 +18,7 @@ from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, S
 from sb3_bcq.bcq.policies import VAE, BCQPolicy, MlpPolicy, Perturbation, ValueNetwork
 from sb3_bcq.common.buffers import DatasetSource, TensorDataset
 from sb3_bcq.common.graphs import CapturedStep
-from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm, reject_online_arguments
+from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
 from sb3_bcq.common.utils import frozen
 from sb3_bcq.common.vae import check_vae_weights, vae_loss
 
@@ -66,9 +65,6 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
     :param cuda_graph: on a CUDA device, capture one iteration as a CUDA graph and replay it (fused Adam and a
         constant learning rate needed; see :mod:`sb3_bcq.common.graphs`). Off by default. On CUDA, losses are
         checked for finiteness on the device either way, and read when the logger dumps.
-    :param learning_starts: rejected; only online algorithms wait before learning
-    :param train_freq: rejected; offline, every time step is a gradient step
-    :param action_noise: rejected; BCQ never explores
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), ``phi`` (Φ = 0.05), ``latent_dim``
@@ -108,9 +104,6 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         variant: Literal["value", "clipped_double_q"] = "value",
         min_q_weight: float = 0.75,
         cuda_graph: bool = False,
-        learning_starts: int | None = None,
-        train_freq: int | tuple[int, str] | None = None,
-        action_noise: ActionNoise | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -119,7 +112,6 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -265,19 +257,14 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
             self._polyak(self.critic.parameters(), self.critic_target.parameters(), self.tau)
             self._polyak(self.actor.parameters(), self.actor_target.parameters(), self.tau)
 
-    @property
-    def _loss_names(self) -> list[str]:
-        names = ["vae_loss", "reconstruction_loss", "kl_loss", "critic_loss", "q_mean", "actor_loss"]
-        return names + (["value_loss"] if self.variant == "value" else [])
-
-    def _train_step(self, data: ReplayBufferSamples) -> th.Tensor:
+    def _train_step(self, data: ReplayBufferSamples) -> dict[str, th.Tensor]:
         """
         One iteration of Algorithm 1 on a mini-batch, in the algorithm's order: VAE, critic, perturbation model,
         value network, target value network (the later variant: no value network; its targets are the critics'
         and the perturbation model's).
 
         :param data: the mini-batch
-        :return: the iteration's losses, in the order of ``_loss_names``
+        :return: the iteration's losses by logger name
         """
         vae_loss, reconstruction_loss, kl = self.vae_loss(data.observations, data.actions)
         if self.variant == "value":
@@ -296,15 +283,21 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         actor_loss = self.perturbation_loss(data.observations)
         self._optimize("actor_loss", self.actor.optimizer, actor_loss)
 
-        step_losses = [vae_loss, reconstruction_loss, kl, critic_loss, q.mean(), actor_loss]
+        losses = {
+            "vae_loss": vae_loss,
+            "reconstruction_loss": reconstruction_loss,
+            "kl_loss": kl,
+            "critic_loss": critic_loss,
+            "q_mean": q.mean(),
+            "actor_loss": actor_loss,
+        }
         if self.variant == "value":
             value_states = data.observations if self.value_states == "current" else data.next_observations
-            value_loss = self.value_loss(value_states)
-            self._optimize("value_loss", self.value.optimizer, value_loss)
-            step_losses.append(value_loss)
+            losses["value_loss"] = self.value_loss(value_states)
+            self._optimize("value_loss", self.value.optimizer, losses["value_loss"])
 
         self.update_target()
-        return th.stack(step_losses).detach()
+        return losses
 
     def _step_runner(self, dataset: TensorDataset, batch_size: int) -> Callable[[], th.Tensor]:
         """What runs one iteration: the captured CUDA graph when ``cuda_graph`` is on, else the eager step."""
@@ -317,28 +310,10 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
                 )
                 self.cuda_graph = False
             elif self._captured is None:
-                self._captured = CapturedStep(self._train_step, dataset, batch_size, self._optimizers)
+                self._captured = CapturedStep(self._stacked_step, dataset, batch_size, self._optimizers)
             if self.cuda_graph:
                 return self._captured  # type: ignore[return-value]
-        return lambda: self._train_step(dataset.sample(batch_size))
-
-    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        """
-        Run ``gradient_steps`` iterations of Algorithm 1 (:meth:`_train_step`) on mini-batches of the dataset.
-
-        :param gradient_steps: number of iterations
-        :param batch_size: mini-batch size N
-        """
-        self._ensure_logger()
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self._optimizers)
-        step = self._step_runner(self._training_data(batch_size), batch_size)
-        losses = []
-        for _ in range(gradient_steps):
-            losses.append(step())
-            self._n_updates += 1
-        if losses:
-            self._record_loss_rows(self._loss_names, th.stack(losses, dim=1))
+        return super()._step_runner(dataset, batch_size)
 
     def _excluded_save_params(self) -> list[str]:
         networks = ["vae", "actor", "critic", "value", "value_target", "actor_target", "critic_target", "_captured"]

@@ -29,7 +29,6 @@ from torch import nn
 from torch.func import functional_call, stack_module_state
 
 from sb3_bcq.bcq.bcq import BCQ
-from sb3_bcq.common.buffers import check_buffer_data
 from sb3_bcq.common.optim import step_optimizers, zero_grads
 from sb3_bcq.common.utils import flush_denormal
 
@@ -211,11 +210,11 @@ class StackedBCQ:
         th.autograd.backward([losses.sum() for _, _, losses in updates], inputs=leaves)
         step_optimizers(optimizers)
 
-    def _iteration(self) -> th.Tensor:
+    def _iteration(self) -> dict[str, th.Tensor]:
         """
         One iteration of Algorithm 1 for the K models, in :meth:`BCQ._train_step`'s order of updates.
 
-        :return: (K, losses) in the order of ``BCQ._loss_names``
+        :return: the K models' losses by logger name, each (K,), as :meth:`BCQ._train_step` names them
         """
         bcq = self.template
         data = self._sample()
@@ -233,17 +232,23 @@ class StackedBCQ:
             self._apply([("critic_loss", "critic", critic_loss)])
         actor_loss = self._call("perturbation_loss", "actor", [actor_noise], data.observations)
         self._apply([("actor_loss", "actor", actor_loss)])
-        losses = [vae_loss, reconstruction, kl, critic_loss, q.mean(dim=(1, 2)), actor_loss]
+        losses = {
+            "vae_loss": vae_loss,
+            "reconstruction_loss": reconstruction,
+            "kl_loss": kl,
+            "critic_loss": critic_loss,
+            "q_mean": q.mean(dim=(1, 2)),
+            "actor_loss": actor_loss,
+        }
         if bcq.variant == "value":
             states = data.observations if bcq.value_states == "current" else data.next_observations
-            value_loss = self._call("value_loss", "value", [value_noise], states)
-            self._apply([("value_loss", "value", value_loss)])
-            losses.append(value_loss)
+            losses["value_loss"] = self._call("value_loss", "value", [value_noise], states)
+            self._apply([("value_loss", "value", losses["value_loss"])])
         with th.no_grad():
             # BCQ's own target update, on the stacked tensors: the lerp is elementwise.
             params = {f"policy.{n}": v for n, v in self._params.items()}
             functional_call(self._losses, params, ("update_target", []))
-        return th.stack(losses, dim=1).detach()
+        return losses
 
     # --- Training -----------------------------------------------------------------------------------------------------
 
@@ -270,7 +275,7 @@ class StackedBCQ:
         for model in self.models:
             if model.replay_buffer is None:
                 raise ValueError("StackedBCQ: every model needs a dataset (replay_buffer=...) to learn from")
-            check_buffer_data(model.replay_buffer, model.batch_size)
+            model._check_data(model.batch_size)
             total, _ = model._setup_learn(total_timesteps, None, reset_num_timesteps, tb_log_name or "BCQ")
             totals.append(total)
             model.policy.set_training_mode(True)
@@ -283,10 +288,11 @@ class StackedBCQ:
                         model._update_learning_rate(model._optimizers)
                     for group, optimizer in self._optimizers.items():
                         optimizer.param_groups[0]["lr"] = getattr(self.template, group).optimizer.param_groups[0]["lr"]
-                    losses = self._iteration()
+                    step = self._iteration()
+                    names, losses = list(step), th.stack(list(step.values()), dim=1).detach()
                     for k, (model, total) in enumerate(zip(self.models, totals, strict=True)):
                         model._n_updates += 1
-                        model._record_loss_rows(model._loss_names, losses[k].unsqueeze(1))
+                        model._record_loss_rows(names, losses[k].unsqueeze(1))
                         model.num_timesteps += 1
                         model._update_current_progress_remaining(model.num_timesteps, total)
                         if log_interval > 0 and model.num_timesteps % log_interval == 0:

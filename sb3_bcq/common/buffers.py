@@ -20,6 +20,7 @@ import os
 import pathlib
 import zipfile
 import zlib
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -29,7 +30,9 @@ from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
+from sb3_bcq.common.errors import DatasetError
 from sb3_bcq.common.files import savez
+from sb3_bcq.common.minari_source import MINARI_PREFIX, minari_buffer, minari_source_env_id, read_minari
 
 PICKLE_NAME = "replay_buffer.pkl"
 NPZ_NAME = "replay_buffer.npz"
@@ -41,18 +44,9 @@ ACCEPTED_DATASETS = (
     "a .npz file (pickle-free, written by sb3_bcq), a .pkl file (SB3's save_replay_buffer pickle) or a dataset folder "
     f"holding {NPZ_NAME} or {PICKLE_NAME}"
 )
-# A source "minari:<id>" names a Minari dataset, read by sb3_bcq.common.minari_source (the minari extra).
-MINARI_PREFIX = "minari:"
 _PICKLE_START = b"\x80"  # the PROTO opcode that every pickle of protocol 2 or later (SB3 writes 4 or 5) begins with
 
 DatasetSource = ReplayBuffer | str | os.PathLike
-
-
-class DatasetError(ValueError):
-    """
-    A dataset that cannot be trained from: wrong type, wrong shapes, empty, or non-finite; or a file that is not a
-    dataset or is damaged (the error names the file).
-    """
 
 
 def resolve_dataset_path(path: str | os.PathLike) -> pathlib.Path:
@@ -81,8 +75,6 @@ def recorded_env_id(source: DatasetSource) -> str | None:
     if not isinstance(source, str | os.PathLike):
         return None
     if isinstance(source, str) and source.startswith(MINARI_PREFIX):
-        from sb3_bcq.common.minari_source import minari_source_env_id  # the minari extra, only for these sources
-
         return minari_source_env_id(source)
     path = pathlib.Path(source)
     record = (path if path.is_dir() else path.parent) / PROVENANCE_NAME
@@ -108,8 +100,6 @@ def load_buffer(source: DatasetSource) -> ReplayBuffer:
     if not isinstance(source, str | os.PathLike):
         raise DatasetError(f"a dataset must be an SB3 ReplayBuffer or the path of one, got {type(source).__name__}")
     if isinstance(source, str) and source.startswith(MINARI_PREFIX):
-        from sb3_bcq.common.minari_source import minari_buffer  # the minari extra, only for these sources
-
         return minari_buffer(source)
     path = resolve_dataset_path(source)
     return load_npz(path) if path.suffix == ".npz" else load_pickle(path)
@@ -147,6 +137,36 @@ def load_pickle(path: str | os.PathLike) -> ReplayBuffer:
 def dataset_path(source: DatasetSource) -> str | None:
     """The path a dataset was loaded from (recorded in saved models), or None for an in-memory buffer."""
     return None if isinstance(source, ReplayBuffer) else str(pathlib.Path(source))
+
+
+@dataclass(frozen=True)
+class LoadedDataset:
+    """
+    A dataset source read once: what an offline algorithm attaches (``OfflineAlgorithm.set_dataset``).
+
+    :param buffer: the transitions
+    :param path: the path they were read from (None: a buffer given in memory)
+    :param env_id: the env the source records them in (a folder's ``provenance.json``, Minari's env spec), or None
+    """
+
+    buffer: ReplayBuffer
+    path: str | None = None
+    env_id: str | None = None
+
+
+def read_dataset(source: DatasetSource | LoadedDataset) -> LoadedDataset:
+    """
+    Read a dataset source once, with where it came from and the env it was recorded in.
+
+    :param source: what :func:`load_buffer` takes, or a :class:`LoadedDataset` (returned as is)
+    :return: the dataset
+    """
+    if isinstance(source, LoadedDataset):
+        return source
+    if isinstance(source, str) and source.startswith(MINARI_PREFIX):
+        transitions = read_minari(source)
+        return LoadedDataset(transitions.buffer, source, transitions.env_id)
+    return LoadedDataset(load_buffer(source), dataset_path(source), recorded_env_id(source))
 
 
 def n_transitions(buffer: ReplayBuffer) -> int:

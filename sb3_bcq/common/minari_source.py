@@ -7,7 +7,7 @@ actions scaled to [-1, 1], ``dones`` at every episode end, ``timeouts`` at trunc
 An episode that ends with neither flag (data cut off) ends with ``done = 0``: its last transition bootstraps.
 
 This module is in ``sb3_bcq.common`` because the algorithms read datasets through
-:func:`sb3_bcq.common.buffers.load_buffer`, which imports it when a source starts with ``minari:`` (the layering
+:func:`sb3_bcq.common.buffers.load_buffer`, which calls it when a source starts with ``minari:`` (the layering
 forbids ``common`` to import ``sb3_bcq.datasets``, and a registry filled from above would leave ``BCQ(...,
 replay_buffer="minari:...")`` depending on what had been imported). :func:`sb3_bcq.datasets.load_minari` builds on
 it (provenance, reference scores, simulator states). Minari is the ``minari`` extra, imported only here and only
@@ -28,9 +28,11 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
 
-from sb3_bcq.common.buffers import MINARI_PREFIX, DatasetError
+from sb3_bcq.common.errors import DatasetError
 from sb3_bcq.common.transitions import transitions_buffer
 
+# A source "minari:<id>" names a Minari dataset.
+MINARI_PREFIX = "minari:"
 MINARI_EXTRA = 'Minari datasets need the minari extra: pip install -e ".[minari]"'
 
 

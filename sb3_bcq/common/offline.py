@@ -13,7 +13,7 @@ import os
 import pathlib
 import time
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -26,12 +26,12 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from sb3_bcq.common.buffers import (
     DatasetError,
     DatasetSource,
+    LoadedDataset,
     TensorDataset,
     check_buffer_data,
     check_buffer_spaces,
-    dataset_path,
-    load_buffer,
-    recorded_env_id,
+    n_transitions,
+    read_dataset,
 )
 from sb3_bcq.common.model_files import ALGORITHM_KEY, check_model_file, qualified_name
 from sb3_bcq.common.onnx_export import export_onnx
@@ -64,18 +64,41 @@ OFFLINE_BASE_ARGUMENTS: dict[str, Any] = {
     "support_multi_env": False,
 }
 
+# SB3's constructor arguments that only mean something when the algorithm collects its own data, and why. No
+# offline algorithm takes them: passing one is refused by name (OfflineAlgorithm.__new__), and the zoo refuses
+# them as config keys.
+ONLINE_ONLY_ARGUMENTS: dict[str, str] = {
+    "buffer_size": "the dataset is the buffer",
+    "learning_starts": "only an online algorithm waits before learning",
+    "train_freq": "every time step is a gradient step",
+    "gradient_steps": "every time step is one gradient step",
+    "action_noise": "offline training never explores",
+    "replay_buffer_class": "the dataset is the buffer: pass it as replay_buffer=",
+    "replay_buffer_kwargs": "the dataset is the buffer: pass it as replay_buffer=",
+    "optimize_memory_usage": "the dataset is the buffer, stored as it was given",
+    "n_steps": "n-step returns are not computed from a dataset",
+    "use_sde": "offline training never explores",
+    "sde_sample_freq": "offline training never explores",
+    "use_sde_at_warmup": "offline training never explores",
+    "exploration_fraction": "offline training never explores",
+    "exploration_initial_eps": "offline training never explores",
+    "exploration_final_eps": "offline training never explores",
+}
 
-def reject_online_arguments(**arguments: Any) -> None:
+
+def reject_online_arguments(algorithm: str, names: Iterable[str]) -> None:
     """
     Raise for arguments that only mean something when the algorithm collects its own data.
 
-    :param arguments: name -> value; every value other than None is an error
+    :param algorithm: the algorithm's name, for the error
+    :param names: the arguments given; those of :data:`ONLINE_ONLY_ARGUMENTS` are an error
     """
-    given = sorted(name for name, value in arguments.items() if value is not None)
+    given = sorted(set(names) & ONLINE_ONLY_ARGUMENTS.keys())
     if given:
+        reasons = "; ".join(f"{name}: {ONLINE_ONLY_ARGUMENTS[name]}" for name in given)
         raise ValueError(
-            f"{', '.join(given)} mean nothing offline: the algorithm trains from a fixed dataset and never steps the "
-            "env (one time step is one gradient step); remove them"
+            f"{', '.join(given)} mean nothing offline ({reasons}): {algorithm} trains from a fixed dataset and never "
+            "steps the env (one time step is one gradient step); remove them"
         )
 
 
@@ -113,9 +136,12 @@ class OfflineAlgorithm:
     """
     Offline training for an SB3 off-policy algorithm: a fixed dataset, a gradient-step loop, no env interaction.
 
-    The dataset is the ``replay_buffer`` attribute: an SB3 ``ReplayBuffer`` (or a path that
-    :func:`~sb3_bcq.common.buffers.load_buffer` reads) which is validated against the model's spaces, sampled
-    through a :class:`~sb3_bcq.common.buffers.TensorDataset`, and never written to.
+    The dataset is the ``replay_buffer`` attribute: an SB3 ``ReplayBuffer`` (or a source that
+    :func:`~sb3_bcq.common.buffers.read_dataset` reads), read, checked and attached once by :meth:`set_dataset`,
+    sampled through a :class:`~sb3_bcq.common.buffers.TensorDataset`, and never written to.
+
+    An algorithm supplies :meth:`_train_step` (one gradient step on a mini-batch, returning its losses by name) and
+    :attr:`_optimizers`; :meth:`train` is the loop around it, shared by every algorithm of the package.
     """
 
     # The kind of action space the algorithm trains on (DiscreteBCQ and the discrete baselines: spaces.Discrete).
@@ -130,6 +156,7 @@ class OfflineAlgorithm:
     batch_size: int
     num_timesteps: int
     _n_updates: int
+    policy: Any
 
     dataset_path: str | None = None
     # Subnormal floats are flushed to zero on the CPU while learn() runs (see sb3_bcq.common.utils.flush_denormal),
@@ -140,45 +167,56 @@ class OfflineAlgorithm:
     paper_deterministic: ClassVar[bool] = True
     _dataset: TensorDataset | None = None
     _dataset_generator: th.Generator | None = None
+    # The buffer's (pos, full) when its content was last checked: a buffer that another agent fills is checked
+    # again at learn() only once it has changed.
+    _checked_version: tuple[int, bool] | None = None
+    # The names of the losses _train_step returns, in order (read from its first call).
+    _loss_names: list[str]
     # Deferred non-finite checks (see _use_deferred_checks): the device flag and the losses not yet read.
     _guard: th.Tensor | None = None
     _pending_losses: list[tuple[list[str], th.Tensor]]
     _pending_steps: int = 0
     _deferred_optimizers: tuple[th.optim.Optimizer, ...] | list[th.optim.Optimizer] = ()
 
+    def __new__(cls, *args: Any, **kwargs: Any) -> Any:
+        # Here, once for every offline algorithm, rather than as parameters accepted only to be refused.
+        reject_online_arguments(cls.__name__, kwargs)
+        return super().__new__(cls)
+
     def _setup_model(self) -> None:
         self._pending_losses = []
+        self._loss_names = []
         # Saved with the model, so that load() can refuse another algorithm's file by name.
         setattr(self, ALGORITHM_KEY, qualified_name(type(self)))
-        source = self.replay_buffer
-        self.replay_buffer = _NO_ALLOCATION
-        super()._setup_model()  # type: ignore[misc]
-        self.replay_buffer = None
-        if source is not None:
-            self.set_dataset(source)
+        # SB3's _setup_model allocates `buffer_size` rows whenever it finds no buffer: the dataset is attached by
+        # set_dataset, before or after, never made here.
+        dataset, self.replay_buffer = self.replay_buffer, _NO_ALLOCATION
+        try:
+            super()._setup_model()  # type: ignore[misc]
+        finally:
+            self.replay_buffer = dataset
 
     # --- Construction shared by every offline algorithm ------------------------------------------------------------
 
-    def _init_offline(self, env: Any, replay_buffer: DatasetSource | None, init_setup_model: bool) -> None:
+    def _init_offline(
+        self, env: Any, replay_buffer: DatasetSource | LoadedDataset | None, init_setup_model: bool
+    ) -> None:
         """
         Finish an offline algorithm's constructor, called last, once the SB3 constructor has run without building
-        the networks and the algorithm's own attributes are set: take the spaces from the dataset when there is no
-        env, check spaces and the shared hyper-parameters, attach the dataset, build the networks.
+        the networks and the algorithm's own attributes are set: read the dataset, take the spaces from it when
+        there is no env, check spaces and the shared hyper-parameters, attach the dataset, build the networks.
 
         :param env: the env given to the constructor (None: the spaces are the dataset's)
         :param replay_buffer: the dataset given to the constructor, or None (attach one later with ``set_dataset``)
         :param init_setup_model: build the networks now (SB3's ``load`` passes False and builds them itself)
         """
         name = type(self).__name__
-        buffer = None if replay_buffer is None else load_buffer(replay_buffer)
-        if env is None and buffer is not None:
-            self.observation_space, self.action_space = buffer.observation_space, buffer.action_space
+        dataset = None if replay_buffer is None else read_dataset(replay_buffer)
+        if env is None and dataset is not None:
+            self.observation_space, self.action_space = dataset.buffer.observation_space, dataset.buffer.action_space
             self.n_envs = 1
-        if env is not None or buffer is not None:
+        if env is not None or dataset is not None:
             check_offline_spaces(self.observation_space, self.action_space, name, self.offline_action_space)
-            if buffer is not None:
-                # Here, where the dataset's path is known, so that a mismatch names the env it was recorded in.
-                check_buffer_spaces(buffer, self.observation_space, self.action_space, recorded_env_id(replay_buffer))
         elif init_setup_model:
             raise ValueError(f"{name} needs an env or a replay_buffer to know its observation and action spaces")
         tau, gamma = getattr(self, "tau", 0.0), getattr(self, "gamma", 0.0)
@@ -186,28 +224,43 @@ class OfflineAlgorithm:
             raise ValueError(f"batch_size must be positive, got {self.batch_size}")
         if not 0.0 <= tau <= 1.0 or not 0.0 <= gamma <= 1.0:
             raise ValueError(f"tau and gamma must lie in [0, 1], got tau={tau}, gamma={gamma}")
-        self.replay_buffer = buffer
+        self.replay_buffer = None
+        if dataset is not None:
+            self.set_dataset(dataset)
         if init_setup_model:
             self._setup_model()
-            self.dataset_path = None if replay_buffer is None else dataset_path(replay_buffer)
 
     # --- The dataset ------------------------------------------------------------------------------------------------
 
-    def set_dataset(self, source: DatasetSource) -> None:
+    def set_dataset(self, source: DatasetSource | LoadedDataset) -> None:
         """
-        Attach the dataset to train from. Its shapes are checked at once; its content (empty, non-finite,
-        smaller than a mini-batch) when it is not empty, and again at the start of ``learn()``, since a buffer that
-        another agent fills may start empty.
+        Attach the dataset to train from: the one path from a source to the model. The source is read once
+        (:func:`~sb3_bcq.common.buffers.read_dataset`), its shapes are checked against the model's spaces, and its
+        content (empty, non-finite, actions outside their range) when it is not empty; a buffer that another agent
+        fills, and so may start empty, is checked again at ``learn()`` once it has changed.
 
-        :param source: an SB3 ``ReplayBuffer``, a ``.pkl``/``.npz`` path, or a dataset folder
+        :param source: an SB3 ``ReplayBuffer``, a ``.pkl``/``.npz`` path, a dataset folder, ``"minari:<id>"``, or a
+            :class:`~sb3_bcq.common.buffers.LoadedDataset`
         """
-        buffer = load_buffer(source)
-        check_buffer_spaces(buffer, self.observation_space, self.action_space, recorded_env_id(source))
-        if buffer.full or buffer.pos > 0:
-            check_buffer_data(buffer)
-        self.replay_buffer = buffer
-        self.dataset_path = dataset_path(source)
+        dataset = read_dataset(source)
+        check_buffer_spaces(dataset.buffer, self.observation_space, self.action_space, dataset.env_id)
+        self.replay_buffer = dataset.buffer
+        self.dataset_path = dataset.path
         self._dataset = None
+        self._checked_version = None
+        if dataset.buffer.full or dataset.buffer.pos > 0:
+            self._check_data()
+
+    def _check_data(self, batch_size: int | None = None) -> None:
+        """The dataset's content checked (:func:`~sb3_bcq.common.buffers.check_buffer_data`), once per version."""
+        buffer = self.replay_buffer
+        version = (buffer.pos, buffer.full)
+        if version == self._checked_version:
+            if batch_size is not None and batch_size > n_transitions(buffer):
+                check_buffer_data(buffer, batch_size)  # raises, naming both sizes
+            return
+        check_buffer_data(buffer, batch_size)
+        self._checked_version = version
 
     def load_replay_buffer(self, path: str | os.PathLike, truncate_last_traj: bool = True) -> None:
         """
@@ -252,6 +305,58 @@ class OfflineAlgorithm:
         # unless the user set one.
         if not hasattr(self, "_logger"):
             self.set_logger(Logger(folder=None, output_formats=[]))  # type: ignore[attr-defined]
+
+    # --- The training loop ------------------------------------------------------------------------------------------
+
+    @property
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        """Every optimizer that :meth:`_train_step` steps (the learning-rate schedule reaches each)."""
+        raise NotImplementedError
+
+    def _train_step(self, batch: Any) -> dict[str, th.Tensor]:
+        """
+        One gradient step of the algorithm: its losses on the mini-batch, applied with :meth:`_optimize` (or
+        :meth:`_optimize_jointly`), then its target updates.
+
+        :param batch: what :meth:`_sample_batch` drew (SB3's ``ReplayBufferSamples`` unless it is overridden)
+        :return: the step's 0-d losses and statistics, by logger name (``train/<name>``), always the same names in
+            the same order
+        """
+        raise NotImplementedError
+
+    def _sample_batch(self, dataset: TensorDataset, batch_size: int) -> Any:
+        """A mini-batch for :meth:`_train_step`: ``batch_size`` transitions drawn uniformly with replacement."""
+        return dataset.sample(batch_size)
+
+    def _stacked_step(self, batch: Any) -> th.Tensor:
+        """:meth:`_train_step` with its losses as one 1-d tensor, in the order of ``_loss_names``."""
+        losses = self._train_step(batch)
+        self._loss_names = list(losses)
+        return th.stack(list(losses.values())).detach()
+
+    def _step_runner(self, dataset: TensorDataset, batch_size: int) -> Callable[[], th.Tensor]:
+        """What runs one gradient step on a fresh mini-batch and returns its losses (:meth:`_stacked_step`)."""
+        return lambda: self._stacked_step(self._sample_batch(dataset, batch_size))
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """
+        Run ``gradient_steps`` gradient steps (:meth:`_train_step`) on mini-batches of the dataset, then log the
+        means of their losses under ``train/``. May be called from outside ``learn()``, on a buffer that another agent
+        is filling (the paper's concurrent setting): the rows added since the last call are picked up.
+
+        :param gradient_steps: number of gradient steps
+        :param batch_size: mini-batch size
+        """
+        self._ensure_logger()
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self._optimizers)  # type: ignore[attr-defined]
+        step = self._step_runner(self._training_data(batch_size), batch_size)
+        losses = []
+        for _ in range(gradient_steps):
+            losses.append(step())
+            self._n_updates += 1
+        if losses:
+            self._record_loss_rows(self._loss_names, th.stack(losses, dim=1))
 
     def _optimize(self, name: str, optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
         """
@@ -341,22 +446,11 @@ class OfflineAlgorithm:
         require_fused(optimizers, "deferred non-finite checks")
         self._guard = th.zeros((), device=self.device)
 
-    def _record_losses(self, losses: dict[str, list[th.Tensor]]) -> None:
-        """
-        Log the means of this ``train()`` call's losses under ``train/<name>`` once they are checked for
-        finiteness; a non-finite value stops training with an error naming the loss and the step. With immediate
-        checks that is one host transfer per call; deferred checks keep them on the device until
-        :meth:`_flush_losses`.
-
-        :param losses: name -> one 0-d tensor per gradient step of this call
-        """
-        names = list(losses)
-        if names and losses[names[0]]:
-            self._record_loss_rows(names, th.stack([th.stack(losses[name]) for name in names]))
-
     def _record_loss_rows(self, names: list[str], values: th.Tensor) -> None:
         """
-        :meth:`_record_losses` for losses already stacked.
+        Log the means of a ``train()`` call's losses under ``train/<name>`` once they are checked for finiteness; a
+        non-finite value stops training with an error naming the loss and the step. With immediate checks that is
+        one host transfer per call; deferred checks keep them on the device until :meth:`_flush_losses`.
 
         :param names: the losses' names
         :param values: (len(names), gradient steps of this call)
@@ -451,7 +545,7 @@ class OfflineAlgorithm:
                 "learn() has no dataset to train from: pass replay_buffer=... to the constructor or to load(), or "
                 "call set_dataset()"
             )
-        check_buffer_data(self.replay_buffer, self.batch_size)
+        self._check_data(self.batch_size)
         if tb_log_name is None:
             tb_log_name = type(self).__name__
         total_timesteps, callback = self._setup_learn(
@@ -499,7 +593,8 @@ class OfflineAlgorithm:
         """
         if isinstance(path, str | os.PathLike):
             check_model_file(path, cls)
-        return super().load(  # type: ignore[misc]
+        dataset = kwargs.pop("replay_buffer", None)
+        model = super().load(  # type: ignore[misc]
             path,
             env=env,
             device=device,
@@ -508,6 +603,9 @@ class OfflineAlgorithm:
             force_reset=force_reset,
             **kwargs,
         )
+        if dataset is not None:
+            model.set_dataset(dataset)
+        return model
 
     def export_onnx(self, path: str | os.PathLike, overwrite: bool = False) -> pathlib.Path:
         """
@@ -530,4 +628,6 @@ class OfflineAlgorithm:
             "_guard",
             "_pending_losses",
             "_deferred_optimizers",
+            "_checked_version",
+            "_loss_names",
         ]  # type: ignore[misc]

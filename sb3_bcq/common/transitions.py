@@ -14,8 +14,8 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 
-from sb3_bcq.common.buffers import DatasetError
 from sb3_bcq.common.envs import scale_action
+from sb3_bcq.common.errors import DatasetError
 
 # The arrays of a dataset in the order of from_arrays' arguments; ``timeouts`` is optional (default: none).
 TRANSITION_FIELDS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")

@@ -10,13 +10,12 @@ from typing import Any, ClassVar
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 
 from sb3_bcq.common.buffers import DatasetSource
-from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm, reject_online_arguments
+from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
 from sb3_bcq.discrete_bcq.policies import (
     CnnPolicy,
     DiscreteBCQNetwork,
@@ -65,9 +64,6 @@ class DiscreteBCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         argmax over every action, values near 1 behavioural cloning's most likely action
     :param target_update_interval: gradient steps between target updates (1; Atari: 8000)
     :param logit_weight: weight of the mean squared imitation logits in the loss (1e-2, the authors' code)
-    :param learning_starts: rejected; only online algorithms wait before learning
-    :param train_freq: rejected; offline, every time step is a gradient step
-    :param action_noise: rejected; offline training never explores
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: arguments of the policy: ``net_arch`` (256-256 per head; ``CnnPolicy``: 512 per head
@@ -97,9 +93,6 @@ class DiscreteBCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         threshold: float = 0.3,
         target_update_interval: int = 1,
         logit_weight: float = 1e-2,
-        learning_starts: int | None = None,
-        train_freq: int | tuple[int, str] | None = None,
-        action_noise: ActionNoise | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -108,7 +101,6 @@ class DiscreteBCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -187,38 +179,27 @@ class DiscreteBCQ(OfflineAlgorithm, OffPolicyAlgorithm):
 
     def update_target(self) -> None:
         """θ' ← τ θ + (1 - τ) θ' every ``target_update_interval`` gradient steps (τ = 1: a hard copy)."""
-        if self._n_updates % self.target_update_interval == 0:
+        # The step in progress is gradient step _n_updates + 1: the loop counts it once the step returns.
+        if (self._n_updates + 1) % self.target_update_interval == 0:
             self._polyak(self.q_net.parameters(), self.q_net_target.parameters(), self.tau)
 
-    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+    @property
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        return [self.policy.optimizer]
+
+    def _train_step(self, data: ReplayBufferSamples) -> dict[str, th.Tensor]:
         """
-        Run ``gradient_steps`` iterations of Algorithm 1 on mini-batches of the dataset: the target, the Q and
-        imitation objectives in one optimizer step, then the target network.
-
-        :param gradient_steps: number of iterations
-        :param batch_size: mini-batch size
+        One iteration of Algorithm 1 on a mini-batch: the target, the Q and imitation objectives in one optimizer
+        step, then the target network.
         """
-        self._ensure_logger()
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.optimizer)
-        dataset = self._training_data(batch_size)
-        losses: dict[str, list[th.Tensor]] = {"q_loss": [], "imitation_loss": [], "q_mean": []}
-        for _ in range(gradient_steps):
-            data = dataset.sample(batch_size)
-            actions = data.actions.long()  # the dataset holds indices; the tensor dataset packs them as floats
-
-            target = self.target(data)
-            q_values, logits = self.policy.heads(data.observations)  # one pass: the heads may share a trunk
-            q_loss, taken = self.q_loss(q_values, actions, target)
-            imitation_loss = self.imitation_loss(logits, actions)
-            self._optimize("q_loss + imitation_loss", self.policy.optimizer, q_loss + imitation_loss)
-
-            self._n_updates += 1
-            self.update_target()
-            losses["q_loss"].append(q_loss.detach())
-            losses["imitation_loss"].append(imitation_loss.detach())
-            losses["q_mean"].append(taken.detach().mean())
-        self._record_losses(losses)
+        actions = data.actions.long()  # the dataset holds indices; the tensor dataset packs them as floats
+        target = self.target(data)
+        q_values, logits = self.policy.heads(data.observations)  # one pass: the heads may share a trunk
+        q_loss, taken = self.q_loss(q_values, actions, target)
+        imitation_loss = self.imitation_loss(logits, actions)
+        self._optimize("q_loss + imitation_loss", self.policy.optimizer, q_loss + imitation_loss)
+        self.update_target()
+        return {"q_loss": q_loss, "imitation_loss": imitation_loss, "q_mean": taken.mean()}
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "q_net", "q_net_target"]

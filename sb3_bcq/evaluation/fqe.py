@@ -19,7 +19,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 
-from sb3_bcq.common.buffers import DatasetSource, TensorDataset, dataset_path, load_buffer
+from sb3_bcq.common.buffers import DatasetSource, LoadedDataset, TensorDataset, read_dataset
 from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
 from sb3_bcq.evaluation.models import load_model
 from sb3_bcq.evaluation.policies import EvaluatedPolicy, FQEPolicy, MlpPolicy
@@ -159,7 +159,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
     def __init__(
         self,
         policy: Any,
-        replay_buffer: DatasetSource | None = None,
+        replay_buffer: DatasetSource | LoadedDataset | None = None,
         env: GymEnv | str | None = None,
         learning_rate: float | Schedule = 1e-3,
         batch_size: int = 256,
@@ -206,17 +206,15 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         self._source = policy
         # FQE trains on either kind of action space: the env's, else the dataset's (read once here), else the
         # evaluated policy's. The policy is checked against it when it is attached.
-        kind, source_path = getattr(self, "action_space", None), None
+        kind = getattr(self, "action_space", None)
         if kind is None and replay_buffer is not None:
-            source_path, replay_buffer = dataset_path(replay_buffer), load_buffer(replay_buffer)
-            kind = replay_buffer.action_space
+            replay_buffer = read_dataset(replay_buffer)
+            kind = replay_buffer.buffer.action_space
         if kind is None:
             kind = getattr(policy, "action_space", None)
         if isinstance(kind, spaces.Discrete):
             self.offline_action_space = spaces.Discrete
         self._init_offline(env, replay_buffer, _init_setup_model)
-        if source_path is not None:
-            self.dataset_path = source_path
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -317,32 +315,27 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
 
     def update_target(self) -> None:
         """Algorithm 3's next iteration: θ' ← τ θ + (1 - τ) θ' every ``target_update_interval`` gradient steps."""
-        if self._n_updates % self.target_update_interval == 0:
+        # The step in progress is gradient step _n_updates + 1: the loop counts it once the step returns.
+        if (self._n_updates + 1) % self.target_update_interval == 0:
             self._polyak(self.critic.parameters(), self.critic_target.parameters(), self.tau)
 
-    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
-        """
-        Run ``gradient_steps`` regression steps of Q_θ toward its targets, updating Q_θ' as the iterations end.
+    @property
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        return [self.critic.optimizer]
 
-        :param gradient_steps: number of steps
-        :param batch_size: mini-batch size
-        """
-        self._ensure_logger()
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.critic.optimizer)
-        dataset = self._training_data(batch_size)
-        losses: dict[str, list[th.Tensor]] = {"critic_loss": [], "q_mean": [], "target_mean": []}
-        for _ in range(gradient_steps):
-            index = dataset.draw(batch_size)
-            data = dataset.gather(index)
-            loss, q, target = self.critic_loss(data, self.next_actions(dataset, index, data.next_observations))
-            self._optimize("critic_loss", self.critic.optimizer, loss)
-            self._n_updates += 1
-            self.update_target()
-            losses["critic_loss"].append(loss.detach())
-            losses["q_mean"].append(q.detach().mean())
-            losses["target_mean"].append(target.mean())
-        self._record_losses(losses)
+    def _sample_batch(self, dataset: TensorDataset, batch_size: int) -> tuple[ReplayBufferSamples, th.Tensor]:
+        """A mini-batch and π's actions at its next states (:meth:`next_actions`)."""
+        index = dataset.draw(batch_size)
+        data = dataset.gather(index)
+        return data, self.next_actions(dataset, index, data.next_observations)
+
+    def _train_step(self, batch: tuple[ReplayBufferSamples, th.Tensor]) -> dict[str, th.Tensor]:
+        """One regression step of Q_θ toward its targets, then Q_θ' if an iteration of Algorithm 3 ends."""
+        data, next_actions = batch
+        loss, q, target = self.critic_loss(data, next_actions)
+        self._optimize("critic_loss", self.critic.optimizer, loss)
+        self.update_target()
+        return {"critic_loss": loss, "q_mean": q.mean(), "target_mean": target.mean()}
 
     # --- Estimates --------------------------------------------------------------------------------------------------
 

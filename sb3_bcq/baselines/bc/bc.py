@@ -8,15 +8,14 @@ from typing import Any, ClassVar
 
 import torch as th
 import torch.nn.functional as F
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 from stable_baselines3.td3.policies import Actor
 
 from sb3_bcq.baselines.bc.policies import BCPolicy, MlpPolicy
 from sb3_bcq.common.buffers import DatasetSource
-from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm, reject_online_arguments
+from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
 
 
 class BC(OfflineAlgorithm, OffPolicyAlgorithm):
@@ -36,9 +35,6 @@ class BC(OfflineAlgorithm, OffPolicyAlgorithm):
         with ``save_replay_buffer``, a pickle-free ``.npz``, or a dataset folder. Never modified.
     :param learning_rate: Adam learning rate (1e-3, Table 1); a schedule is accepted
     :param batch_size: mini-batch size (100, Table 1)
-    :param learning_starts: rejected; only online algorithms wait before learning
-    :param train_freq: rejected; offline, every time step is a gradient step
-    :param action_noise: rejected; offline training never explores
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), see
@@ -60,9 +56,6 @@ class BC(OfflineAlgorithm, OffPolicyAlgorithm):
         replay_buffer: DatasetSource | None = None,
         learning_rate: float | Schedule = 1e-3,
         batch_size: int = 100,
-        learning_starts: int | None = None,
-        train_freq: int | tuple[int, str] | None = None,
-        action_noise: ActionNoise | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -71,7 +64,6 @@ class BC(OfflineAlgorithm, OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -101,25 +93,15 @@ class BC(OfflineAlgorithm, OffPolicyAlgorithm):
         """
         return F.mse_loss(self.actor(obs), actions)
 
-    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        """
-        Run ``gradient_steps`` regression steps of the actor on mini-batches of the dataset.
+    @property
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        return [self.actor.optimizer]
 
-        :param gradient_steps: number of steps
-        :param batch_size: mini-batch size
-        """
-        self._ensure_logger()
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.actor.optimizer)
-        dataset = self._training_data(batch_size)
-        losses: dict[str, list[th.Tensor]] = {"actor_loss": []}
-        for _ in range(gradient_steps):
-            data = dataset.sample(batch_size)
-            loss = self.bc_loss(data.observations, data.actions)
-            self._optimize("actor_loss", self.actor.optimizer, loss)
-            self._n_updates += 1
-            losses["actor_loss"].append(loss.detach())
-        self._record_losses(losses)
+    def _train_step(self, data: ReplayBufferSamples) -> dict[str, th.Tensor]:
+        """One regression step of the actor on a mini-batch (:meth:`bc_loss`)."""
+        loss = self.bc_loss(data.observations, data.actions)
+        self._optimize("actor_loss", self.actor.optimizer, loss)
+        return {"actor_loss": loss}
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "actor"]

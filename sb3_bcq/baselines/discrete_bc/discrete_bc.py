@@ -9,14 +9,13 @@ from typing import Any, ClassVar
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 
 from sb3_bcq.baselines.discrete_bc.policies import CnnPolicy, DiscreteBCPolicy, MlpPolicy
 from sb3_bcq.common.buffers import DatasetSource
-from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm, reject_online_arguments
+from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
 
 
 class DiscreteBC(OfflineAlgorithm, OffPolicyAlgorithm):
@@ -36,9 +35,6 @@ class DiscreteBC(OfflineAlgorithm, OffPolicyAlgorithm):
         with ``save_replay_buffer``, a pickle-free ``.npz``, or a dataset folder. Never modified.
     :param learning_rate: Adam learning rate (3e-4, as Discrete BCQ); a schedule is accepted
     :param batch_size: mini-batch size (64, as Discrete BCQ)
-    :param learning_starts: rejected; only online algorithms wait before learning
-    :param train_freq: rejected; offline, every time step is a gradient step
-    :param action_noise: rejected; offline training never explores
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: arguments of the policy: ``net_arch`` (256-256), see
@@ -60,9 +56,6 @@ class DiscreteBC(OfflineAlgorithm, OffPolicyAlgorithm):
         replay_buffer: DatasetSource | None = None,
         learning_rate: float | Schedule = 3e-4,
         batch_size: int = 64,
-        learning_starts: int | None = None,
-        train_freq: int | tuple[int, str] | None = None,
-        action_noise: ActionNoise | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -71,7 +64,6 @@ class DiscreteBC(OfflineAlgorithm, OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -96,25 +88,15 @@ class DiscreteBC(OfflineAlgorithm, OffPolicyAlgorithm):
         """
         return F.cross_entropy(self.policy.logits(obs), actions.long().squeeze(1))
 
-    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
-        """
-        Run ``gradient_steps`` classification steps on mini-batches of the dataset.
+    @property
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        return [self.policy.optimizer]
 
-        :param gradient_steps: number of steps
-        :param batch_size: mini-batch size
-        """
-        self._ensure_logger()
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.optimizer)
-        dataset = self._training_data(batch_size)
-        losses: dict[str, list[th.Tensor]] = {"imitation_loss": []}
-        for _ in range(gradient_steps):
-            data = dataset.sample(batch_size)
-            loss = self.imitation_loss(data.observations, data.actions)
-            self._optimize("imitation_loss", self.policy.optimizer, loss)
-            self._n_updates += 1
-            losses["imitation_loss"].append(loss.detach())
-        self._record_losses(losses)
+    def _train_step(self, data: ReplayBufferSamples) -> dict[str, th.Tensor]:
+        """One classification step on a mini-batch (:meth:`imitation_loss`)."""
+        loss = self.imitation_loss(data.observations, data.actions)
+        self._optimize("imitation_loss", self.policy.optimizer, loss)
+        return {"imitation_loss": loss}
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "policy.optimizer"], []

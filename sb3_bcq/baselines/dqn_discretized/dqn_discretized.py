@@ -7,7 +7,6 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import torch as th
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
@@ -15,7 +14,7 @@ from stable_baselines3.common.utils import polyak_update
 
 from sb3_bcq.baselines.dqn_discretized.policies import DiscretizedDQNPolicy, MlpPolicy, QNetwork
 from sb3_bcq.common.buffers import DatasetSource
-from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm, reject_online_arguments
+from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
 
 
 class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
@@ -44,9 +43,6 @@ class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
     :param batch_size: mini-batch size (100, Table 1)
     :param tau: target network update rate τ (0.005, Table 1)
     :param gamma: discount factor γ (0.99, Table 1)
-    :param learning_starts: rejected; only online algorithms wait before learning
-    :param train_freq: rejected; offline, every time step is a gradient step
-    :param action_noise: rejected; offline training never explores
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), ``n_bins`` (10), see
@@ -71,9 +67,6 @@ class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
         batch_size: int = 100,
         tau: float = 0.005,
         gamma: float = 0.99,
-        learning_starts: int | None = None,
-        train_freq: int | tuple[int, str] | None = None,
-        action_noise: ActionNoise | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -82,7 +75,6 @@ class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -136,30 +128,17 @@ class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
         """θ' ← τ θ + (1 - τ) θ' (Table 1's target update rate)."""
         polyak_update(self.q_net.parameters(), self.q_net_target.parameters(), self.tau)
 
-    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        """
-        Run ``gradient_steps`` DQN updates on mini-batches of the dataset: Eq. 17-18, then the target network.
+    @property
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        return [self.policy.optimizer]
 
-        :param gradient_steps: number of updates
-        :param batch_size: mini-batch size
-        """
-        self._ensure_logger()
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.optimizer)
-        dataset = self._training_data(batch_size)
-        losses: dict[str, list[th.Tensor]] = {"critic_loss": [], "q_mean": []}
-        for _ in range(gradient_steps):
-            data = dataset.sample(batch_size)
-
-            loss, taken = self.dqn_loss(data)
-            self._optimize("critic_loss", self.policy.optimizer, loss)
-
-            self.update_target()
-            self._n_updates += 1
-            losses["critic_loss"].append(loss.detach())
-            # The value estimate of the dataset's actions, (1/J) Σ_j Q_θ(s, a_j), as q_value() computes it.
-            losses["q_mean"].append(taken.detach().mean())
-        self._record_losses(losses)
+    def _train_step(self, data: ReplayBufferSamples) -> dict[str, th.Tensor]:
+        """One DQN update on a mini-batch: Eq. 17-18, then the target network."""
+        loss, taken = self.dqn_loss(data)
+        self._optimize("critic_loss", self.policy.optimizer, loss)
+        self.update_target()
+        # The value estimate of the dataset's actions, (1/J) Σ_j Q_θ(s, a_j), as q_value() computes it.
+        return {"critic_loss": loss, "q_mean": taken.mean()}
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "q_net", "q_net_target"]

@@ -7,15 +7,14 @@ from __future__ import annotations
 from typing import Any, ClassVar, Literal
 
 import torch as th
-from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 
 from sb3_bcq.baselines.vae_bc.policies import MlpPolicy, VAEBCPolicy
 from sb3_bcq.bcq.policies import VAE
 from sb3_bcq.common.buffers import DatasetSource
-from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm, reject_online_arguments
+from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
 from sb3_bcq.common.vae import check_vae_weights, vae_loss
 
 
@@ -41,9 +40,6 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
     :param kl_weight: λ of Eq. 15, the weight of the KL term (None: 1/J with J the latent dimension, Appendix D)
     :param vae_reconstruction: the squared reconstruction error averaged (``"mean"``, the author's code) or summed
         (``"sum"``) over action dimensions, as BCQ's (:func:`sb3_bcq.common.vae.vae_loss`)
-    :param learning_starts: rejected; only online algorithms wait before learning
-    :param train_freq: rejected; offline, every time step is a gradient step
-    :param action_noise: rejected; offline training never explores
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), ``latent_dim`` (J = 2 × action
@@ -70,9 +66,6 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
         batch_size: int = 100,
         kl_weight: float | None = None,
         vae_reconstruction: Literal["mean", "sum"] = "mean",
-        learning_starts: int | None = None,
-        train_freq: int | tuple[int, str] | None = None,
-        action_noise: ActionNoise | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -81,7 +74,6 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        reject_online_arguments(learning_starts=learning_starts, train_freq=train_freq, action_noise=action_noise)
         super().__init__(
             policy,
             env,  # type: ignore[arg-type]
@@ -118,26 +110,15 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
         assert self.kl_weight is not None
         return vae_loss(self.vae, self.policy.features(obs), actions, self.kl_weight, self.vae_reconstruction)
 
-    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        """
-        Run ``gradient_steps`` VAE updates on mini-batches of the dataset (Algorithm 1's VAE step alone).
+    @property
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        return [self.vae.optimizer]
 
-        :param gradient_steps: number of updates
-        :param batch_size: mini-batch size
-        """
-        self._ensure_logger()
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.vae.optimizer)
-        dataset = self._training_data(batch_size)
-        losses: dict[str, list[th.Tensor]] = {"vae_loss": [], "reconstruction_loss": [], "kl_loss": []}
-        for _ in range(gradient_steps):
-            data = dataset.sample(batch_size)
-            loss, reconstruction_loss, kl = self.vae_loss(data.observations, data.actions)
-            self._optimize("vae_loss", self.vae.optimizer, loss)
-            self._n_updates += 1
-            for name, value in (("vae_loss", loss), ("reconstruction_loss", reconstruction_loss), ("kl_loss", kl)):
-                losses[name].append(value.detach())
-        self._record_losses(losses)
+    def _train_step(self, data: ReplayBufferSamples) -> dict[str, th.Tensor]:
+        """One VAE update on a mini-batch (Algorithm 1's VAE step alone)."""
+        loss, reconstruction_loss, kl = self.vae_loss(data.observations, data.actions)
+        self._optimize("vae_loss", self.vae.optimizer, loss)
+        return {"vae_loss": loss, "reconstruction_loss": reconstruction_loss, "kl_loss": kl}
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "vae"]
