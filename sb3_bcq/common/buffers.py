@@ -153,6 +153,13 @@ class LoadedDataset:
     path: str | None = None
     env_id: str | None = None
 
+    def without_env_id(self) -> LoadedDataset:
+        """
+        The same data with no env on record: how to train on data that really does transfer to another env of the
+        same spaces and bounds (``replay_buffer=read_dataset(path).without_env_id()``), which is refused otherwise.
+        """
+        return LoadedDataset(self.buffer, self.path, None)
+
 
 def read_dataset(source: DatasetSource | LoadedDataset) -> LoadedDataset:
     """
@@ -231,6 +238,31 @@ def _space_mismatch(buffer: ReplayBuffer, observation_space: spaces.Space, actio
             f"dataset actions have shape {act_shape} but the env's action space has shape {tuple(action_space.shape)}"
         )
     return None
+
+
+def check_action_bounds(buffer: ReplayBuffer, action_space: spaces.Space) -> None:
+    """
+    Raise unless a buffer's actions were scaled to [-1, 1] from the bounds of this action space: SB3's buffers hold
+    scaled actions, so data scaled from other bounds would be unscaled into the wrong units when the policy acts.
+
+    :param buffer: the dataset
+    :param action_space: the model's (env's) action space
+    """
+    ours = buffer.action_space
+    if not isinstance(action_space, spaces.Box) or not isinstance(ours, spaces.Box):
+        return
+    if np.allclose(ours.low, action_space.low) and np.allclose(ours.high, action_space.high):
+        return
+    raise DatasetError(
+        f"the dataset's actions were scaled to [-1, 1] from the bounds low={_bounds(ours.low)}, "
+        f"high={_bounds(ours.high)} of its action space, but the env's action space has low="
+        f"{_bounds(action_space.low)}, high={_bounds(action_space.high)}: a policy trained on it would act in the "
+        "wrong units. Record (or import) the data with the env's action space"
+    )
+
+
+def _bounds(values: np.ndarray) -> str:
+    return np.array2string(np.asarray(values, dtype=np.float64), precision=4, separator=", ", threshold=8)
 
 
 def check_buffer_data(buffer: ReplayBuffer, batch_size: int | None = None) -> None:

@@ -20,6 +20,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common import utils
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.type_aliases import MaybeCallback
 
@@ -28,6 +29,7 @@ from sb3_bcq.common.buffers import (
     DatasetSource,
     LoadedDataset,
     TensorDataset,
+    check_action_bounds,
     check_buffer_data,
     check_buffer_spaces,
     n_transitions,
@@ -39,6 +41,22 @@ from sb3_bcq.common.optim import step_optimizers, zero_grads
 from sb3_bcq.common.utils import flush_denormal, require_fused
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflineAlgorithm")
+
+
+class GradientStepProgressBar(ProgressBarCallback):
+    """SB3's progress bar (tqdm and rich), advanced by one per gradient step, with or without an env."""
+
+    def _on_step(self) -> bool:
+        self.pbar.update(1)
+        return True
+
+
+def _callback_names(callback: BaseCallback) -> list[str]:
+    """The classes of a callback and of the callbacks inside it, progress bar left out."""
+    if isinstance(callback, CallbackList):
+        return [name for inner in callback.callbacks for name in _callback_names(inner)]
+    return [] if isinstance(callback, GradientStepProgressBar) else [type(callback).__name__]
+
 
 # Stands in for the replay buffer while SB3's OffPolicyAlgorithm._setup_model runs: that method allocates
 # ``buffer_size`` rows whenever it finds no buffer, which a model loaded for acting must not pay for.
@@ -155,10 +173,13 @@ class OfflineAlgorithm:
     seed: int | None
     batch_size: int
     num_timesteps: int
+    _num_timesteps_at_start: int
     _n_updates: int
     policy: Any
 
     dataset_path: str | None = None
+    # The env the attached dataset was recorded in, by its own record (None: not recorded); saved with the model.
+    dataset_env_id: str | None = None
     # Subnormal floats are flushed to zero on the CPU while learn() runs (see sb3_bcq.common.utils.flush_denormal),
     # and the mode found before is restored after; set False on a model to train with the CPU's mode as it is.
     flush_denormal: bool = True
@@ -244,12 +265,32 @@ class OfflineAlgorithm:
         """
         dataset = read_dataset(source)
         check_buffer_spaces(dataset.buffer, self.observation_space, self.action_space, dataset.env_id)
+        env_id = self._env_id()
+        if dataset.env_id is not None and env_id is not None and dataset.env_id != env_id:
+            # Envs of one shape are not one env (Walker2d-v5 and HalfCheetah-v5 are both 17-d, 6-d).
+            raise DatasetError(
+                f"the dataset was recorded in {dataset.env_id} but the env is {env_id}. To train on it anyway (data "
+                "that really does transfer), drop its record: replay_buffer=sb3_bcq.common.read_dataset(...)"
+                ".without_env_id()"
+            )
+        check_action_bounds(dataset.buffer, self.action_space)
+        if env_id is None and dataset.env_id is not None and getattr(self, "verbose", 0) >= 1:
+            print(f"{type(self).__name__}: the dataset was recorded in {dataset.env_id}")
         self.replay_buffer = dataset.buffer
         self.dataset_path = dataset.path
+        self.dataset_env_id = dataset.env_id
         self._dataset = None
         self._checked_version = None
         if dataset.buffer.full or dataset.buffer.pos > 0:
             self._check_data()
+
+    def _env_id(self) -> str | None:
+        """The id of the env the model was given (None: no env, or one made without an id)."""
+        env = getattr(self, "env", None)
+        if env is None:
+            return None
+        spec = env.get_attr("spec", [0])[0]
+        return getattr(spec, "id", None)
 
     def _check_data(self, batch_size: int | None = None) -> None:
         """The dataset's content checked (:func:`~sb3_bcq.common.buffers.check_buffer_data`), once per version."""
@@ -513,8 +554,32 @@ class OfflineAlgorithm:
                 tb_log_name,
                 reset_num_timesteps,
             )
-        callback = self._init_callback(callback, progress_bar)  # type: ignore[attr-defined]
+        callback = self._init_callback(callback, progress_bar)
         return total_timesteps, callback
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
+        """
+        SB3's callback set-up, with a progress bar that counts gradient steps (SB3's counts env steps through the
+        env, which an env-free model has none of), and an error that says so when a callback needs the env
+        (``EvalCallback`` compares it with its own) and the model has none.
+        """
+        if isinstance(callback, list):
+            callback = CallbackList(callback)
+        if not isinstance(callback, BaseCallback):
+            callback = ConvertCallback(callback)
+        if progress_bar:
+            callback = CallbackList([callback, GradientStepProgressBar()])
+        try:
+            callback.init_callback(self)  # type: ignore[arg-type]
+        except AssertionError as error:
+            if self.get_env() is not None or "get_env()" not in str(error):  # type: ignore[attr-defined]
+                raise
+            raise ValueError(
+                f"a callback reads the model's env ({', '.join(_callback_names(callback))}), but this "
+                f"{type(self).__name__} has none (env=None): training needs no env, but this callback does; pass "
+                "env= to the constructor or to load(), or call set_env()"
+            ) from error
+        return callback
 
     def learn(
         self: SelfOffline,
@@ -561,7 +626,13 @@ class OfflineAlgorithm:
                 if not callback.on_step():
                     break
                 if log_interval > 0 and self.num_timesteps % log_interval == 0:
-                    self.dump_logs()  # type: ignore[attr-defined]
+                    self.dump_logs()
+            if (
+                log_interval > 0
+                and self.num_timesteps % log_interval
+                and self.num_timesteps > self._num_timesteps_at_start
+            ):
+                self.dump_logs()  # the steps since the last dump: a run shorter than log_interval is logged too
             self._flush_losses()
             callback.on_training_end()
         return self
