@@ -375,6 +375,10 @@ def test_predict_is_vectorised_and_in_env_units(pendulum_buffer):
     assert np.array_equal(actions, again)
     single, _ = model.predict(obs[0], deterministic=True)
     assert single.shape == (1,) and np.allclose(single, actions[0], atol=1e-6)
+    # Pendulum's bounds are [-2, 2]: the policy's actions in [-1, 1] come out doubled.
+    with th.no_grad():
+        scaled = model.policy._predict(th.as_tensor(obs), deterministic=True).numpy()
+    assert np.allclose(actions, 2.0 * scaled, atol=1e-6) and np.abs(scaled).max() > 1e-3
     # One pass for all states: the critic scores batch × n_action_samples candidates at once.
     seen = []
     handle = model.critic.q_networks[0].register_forward_hook(lambda m, i, o: seen.append(o.shape[0]))
@@ -490,16 +494,24 @@ def test_later_variant_networks(pendulum_buffer):
 
 def test_later_variant_target_by_hand(pendulum_buffer):
     model = make_double_q(pendulum_buffer, n_value_samples=5, min_q_weight=0.6)
+    model.learn(20)  # the targets now lag behind the online networks (tau = 0.005), so the two can be told apart
     data = fixed_batch(model, 6)
     th.manual_seed(4)
     value = model.next_state_value(data.next_observations)
-    th.manual_seed(4)
-    states = data.next_observations.repeat_interleave(5, dim=0)
-    candidates = model.actor_target(states, model.vae.decode(states))
-    q1, q2 = model.critic_target(states, candidates)
-    mixed = 0.6 * th.minimum(q1, q2) + 0.4 * th.maximum(q1, q2)
-    expected = mixed.view(6, 5).max(dim=1, keepdim=True).values
+
+    def by_hand(actor, critic):
+        th.manual_seed(4)
+        states = data.next_observations.repeat_interleave(5, dim=0)
+        candidates = actor(states, model.vae.decode(states))
+        q1, q2 = critic(states, candidates)
+        mixed = 0.6 * th.minimum(q1, q2) + 0.4 * th.maximum(q1, q2)
+        return mixed.view(6, 5).max(dim=1, keepdim=True).values
+
+    with th.no_grad():
+        expected = by_hand(model.actor_target, model.critic_target)
+        online = by_hand(model.actor, model.critic)
     assert th.allclose(value, expected)
+    assert (value - online).abs().max() > 1e-4  # read from the targets, not from the online networks
     th.manual_seed(4)
     loss, _q = model.critic_loss(data)
     target = data.rewards + (1 - data.dones) * 0.99 * expected

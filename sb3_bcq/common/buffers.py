@@ -335,6 +335,11 @@ class TensorDataset:
     def __len__(self) -> int:
         return self.data.shape[0]
 
+    @property
+    def version(self) -> tuple[int, bool] | None:
+        """The buffer's (pos, full) at the last sync: it changes whenever rows are added, a wrapped buffer's too."""
+        return self._version
+
     def sync(self) -> None:
         """Pack the rows added to the buffer since the last sync."""
         pos, full = self.buffer.pos, self.buffer.full

@@ -188,6 +188,8 @@ class OfflineAlgorithm:
     paper_deterministic: ClassVar[bool] = True
     _dataset: TensorDataset | None = None
     _dataset_generator: th.Generator | None = None
+    # The sampler's state when the model was saved (None: not sampled yet), restored by the first sampling after load.
+    _sampler_state: th.Tensor | None = None
     # The buffer's (pos, full) when its content was last checked: a buffer that another agent fills is checked
     # again at learn() only once it has changed.
     _checked_version: tuple[int, bool] | None = None
@@ -332,6 +334,9 @@ class OfflineAlgorithm:
             if self._dataset_generator is None:
                 seed = self.seed if self.seed is not None else int(np.random.randint(2**31 - 1))
                 self._dataset_generator = th.Generator(device=self.device).manual_seed(seed)
+                if self._sampler_state is not None:
+                    # A loaded model draws the mini-batches it would have drawn had it not been saved.
+                    self._dataset_generator.set_state(self._sampler_state)
             self._dataset = TensorDataset(self.replay_buffer, self.device, self._dataset_generator)
         self._dataset.sync()
         if len(self._dataset) == 0:
@@ -690,6 +695,12 @@ class OfflineAlgorithm:
         """
         policy = self.policy  # type: ignore[attr-defined]
         return export_onnx(policy, path, overwrite, metadata={"algorithm": type(self).__name__})
+
+    def save(self, path: str | os.PathLike | Any, *args: Any, **kwargs: Any) -> None:
+        """SB3's ``save``, with the mini-batch sampler's state, so that a loaded model resumes its sequence of batches."""
+        if self._dataset_generator is not None:
+            self._sampler_state = self._dataset_generator.get_state()
+        super().save(path, *args, **kwargs)  # type: ignore[misc]
 
     def _excluded_save_params(self) -> list[str]:
         return [
