@@ -697,7 +697,7 @@ class OfflineAlgorithm:
         return export_onnx(policy, path, overwrite, metadata={"algorithm": type(self).__name__})
 
     def save(self, path: str | os.PathLike | Any, *args: Any, **kwargs: Any) -> None:
-        """SB3's ``save``, with the mini-batch sampler's state, so that a loaded model resumes its sequence of batches."""
+        """SB3's ``save``, with the mini-batch sampler's state: a loaded model resumes its sequence of batches."""
         if self._dataset_generator is not None:
             self._sampler_state = self._dataset_generator.get_state()
         super().save(path, *args, **kwargs)  # type: ignore[misc]

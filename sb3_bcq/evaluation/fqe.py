@@ -47,6 +47,10 @@ def episode_starts(buffer: ReplayBuffer) -> np.ndarray:
     return np.flatnonzero(after_end.reshape(-1))
 
 
+def _same_key(cached: tuple[TensorDataset, Any], current: tuple[TensorDataset, Any]) -> bool:
+    return cached[0] is current[0] and cached[1] == current[1]
+
+
 def value_bounds(rewards: np.ndarray, gamma: float) -> tuple[float, float]:
     """
     The least and greatest discounted return that ``rewards`` can add up to at discount ``gamma``:
@@ -203,6 +207,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         self.target_update_interval = target_update_interval
         self.deterministic = deterministic
         self._next_actions: th.Tensor | None = None
+        self._next_actions_key: tuple[TensorDataset, Any] | None = None
         self._source = policy
         # FQE trains on either kind of action space: the env's, else the dataset's (read once here), else the
         # evaluated policy's. The policy is checked against it when it is attached.
@@ -219,7 +224,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
     def _setup_model(self) -> None:
         super()._setup_model()
         self._create_aliases()
-        self._next_actions = None
+        self._next_actions, self._next_actions_key = None, None
         fused = bool(self.critic.optimizer.defaults.get("fused"))
         # On a GPU every host read of a loss waits for the device; the check moves to the device when it can.
         self._use_deferred_checks([self.critic.optimizer] if self.device.type == "cuda" and fused else None)
@@ -244,7 +249,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
             self.deterministic = deterministic
         self.evaluated = EvaluatedPolicy(policy, self.observation_space, self.action_space, self.deterministic)
         self.evaluated_name = self.evaluated.name
-        self._next_actions = None
+        self._next_actions, self._next_actions_key = None, None
 
     def _policy(self) -> EvaluatedPolicy:
         if self.evaluated is None:
@@ -294,8 +299,12 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         evaluated = self._policy()
         if not self.deterministic:
             return evaluated(next_obs)
-        if self._next_actions is None or self._next_actions.shape[0] != len(dataset):
+        # The cache is the attached dataset's, at its current rows: another dataset (set_dataset) or rows added
+        # (a buffer that grows, or wraps around and overwrites its oldest rows) make it stale.
+        key = (dataset, dataset.version)
+        if self._next_actions is None or self._next_actions_key is None or not _same_key(self._next_actions_key, key):
             self._next_actions = th.cat([evaluated(rows.next_observations) for rows in self._all_rows(dataset)])
+            self._next_actions_key = key
         return self._next_actions[index]
 
     def critic_loss(self, data: ReplayBufferSamples, next_actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
@@ -422,7 +431,15 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         return model  # type: ignore[return-value]
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "critic", "critic_target", "evaluated", "_next_actions", "_source"]
+        return [
+            *super()._excluded_save_params(),
+            "critic",
+            "critic_target",
+            "evaluated",
+            "_next_actions",
+            "_next_actions_key",
+            "_source",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "critic.optimizer"], []
