@@ -2,8 +2,9 @@
 
 Fitted Q Evaluation (:class:`sb3_bcq.evaluation.FQE`) learns Q^π of the model's policy from the dataset and prints
 the estimated value of the dataset's initial states and of its state-action pairs. With ``--true-value`` it also
-computes the Monte Carlo value of the same policy from the dataset's stored simulator states, with the experiments'
-estimator (:class:`sb3_bcq.experiments.protocol.TrueValueEstimator`), and prints both with their gap:
+computes the Monte Carlo value of the same policy from the dataset's stored simulator states, with the estimator of
+the experiments' true values (:class:`sb3_bcq.evaluation.true_values.TrueValueEstimator`), and prints both with their
+gap:
 
 - **state-action pairs**: pairs drawn from the dataset; the simulator is put back into each stored state, the
   stored action taken, then π followed (Appendix C's true value), beside FQE's Q at the same pairs;
@@ -35,7 +36,7 @@ from sb3_bcq.common.files import OutputBusyError, atomic_path, claimed_output
 from sb3_bcq.common.model_files import ModelFileError
 from sb3_bcq.datasets import Dataset, load_dataset
 from sb3_bcq.evaluation import FQE, FQEEstimate, episode_starts, load_model, model_algorithms
-from sb3_bcq.experiments.protocol import PAPER_TRUE_VALUE_PAIRS, TrueValue, TrueValueEstimator
+from sb3_bcq.evaluation.true_values import PAPER_TRUE_VALUE_PAIRS, TrueValue, TrueValueEstimator
 
 DEFAULT_STEPS = 10_000
 # A time limit no rollout reaches: with --mc-steps the estimator's max_steps ends every rollout instead.
@@ -87,7 +88,7 @@ def true_values(
 ) -> TrueValues:
     """
     The evaluated policy's Monte Carlo values from the dataset's stored simulator states (see the module
-    docstring), each over ``n_samples`` states drawn with replacement, with the experiments' estimator.
+    docstring), each over ``n_samples`` states drawn with replacement, with the experiments' true-value estimator.
 
     :param fqe: a trained FQE with its evaluated policy attached
     :param dataset: its dataset, with simulator states

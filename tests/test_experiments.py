@@ -20,12 +20,14 @@ from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_bcq import BC, BCQ, VAEBC, DiscretizedDQN, OfflineDDPG
+from sb3_bcq.common.envs import unscale_action
 from sb3_bcq.common.evaluation import ReferenceScores
 from sb3_bcq.datasets import OfflineLearner, make_random, run_concurrent
 from sb3_bcq.datasets.behavioral import PaperDDPGPolicy
 from sb3_bcq.datasets.io import load_dataset
 from sb3_bcq.datasets.simstate import restore
-from sb3_bcq.experiments import figures, grid, planning, protocol
+from sb3_bcq.evaluation import q_estimates, true_values
+from sb3_bcq.experiments import figure_data, figures, grid, planning, protocol, records, tables
 from sb3_bcq.experiments.__main__ import main as cli
 from sb3_bcq.experiments.scales import SCALES, estimate_seconds, get_scale
 
@@ -90,8 +92,8 @@ def test_true_value_matches_hand_computed_discounted_returns() -> None:
         wrapped.unwrapped.x = pairs[index][0]
         wrapped._elapsed_steps = pairs[index][2]
 
-    estimator = protocol.TrueValueEstimator(lambda: TimeLimit(LineWalk(), 5), None, n_pairs=12, restore=put_back)
-    assert estimator.kind == protocol.RESTORED
+    estimator = true_values.TrueValueEstimator(lambda: TimeLimit(LineWalk(), 5), None, n_pairs=12, restore=put_back)
+    assert estimator.kind == true_values.RESTORED
     result = estimator.estimate(ConstantPolicy(0.25, gamma=0.9), buffer)
     assert set(result.indices.tolist()) == {0, 1, 2}  # 12 draws from 3 pairs
     np.testing.assert_allclose(result.returns, [expected[int(i)][0] for i in result.indices], atol=1e-6)
@@ -108,14 +110,14 @@ def test_true_value_equals_a_sequential_replay_of_the_stored_states(tmp_path: pa
     assert states is not None
     low = gym.make(env_id).action_space.low
     policy = ConstantPolicy(float(low[0]) * 0.3, gamma=0.95)
-    estimator = protocol.TrueValueEstimator(lambda: gym.make(env_id), states, n_pairs=6, seed=1)
+    estimator = true_values.TrueValueEstimator(lambda: gym.make(env_id), states, n_pairs=6, seed=1)
     result = estimator.estimate(policy, buffer)
 
     replay = gym.make(env_id)
     replay.reset(seed=0)
     for index, ret, length in zip(result.indices, result.returns, result.lengths, strict=True):
         restore(replay, states.qpos[index], states.qvel[index], int(states.elapsed_steps[index]))
-        action = protocol.unscale_action(replay.action_space, buffer.actions[index, 0])
+        action = unscale_action(replay.action_space, buffer.actions[index, 0])
         total, discount, steps = 0.0, 1.0, 0
         while True:
             _, reward, terminated, truncated, _ = replay.step(action)
@@ -132,9 +134,9 @@ def test_true_value_equals_a_sequential_replay_of_the_stored_states(tmp_path: pa
 
 def test_true_value_falls_back_to_start_states_when_not_restorable(pendulum_buffer: ReplayBuffer) -> None:
     model = BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer, seed=0, policy_kwargs=SMALL_NET)
-    estimator = protocol.TrueValueEstimator(lambda: gym.make("Pendulum-v1"), None, n_pairs=3)
+    estimator = true_values.TrueValueEstimator(lambda: gym.make("Pendulum-v1"), None, n_pairs=3)
     result = estimator.estimate(model, None, deterministic=True)
-    assert result.kind == protocol.START_STATE == estimator.kind
+    assert result.kind == true_values.START_STATE == estimator.kind
     np.testing.assert_array_equal(result.lengths, [200, 200, 200])  # full episodes from reset
     assert result.q is not None and result.q.shape == (3,)
     # Each return against a rollout by hand from the same reset seed (the estimator's first estimate: seed + i).
@@ -165,17 +167,17 @@ def test_q_estimate_for_every_algorithm(pendulum_buffer: ReplayBuffer) -> None:
             "dqn": dqn.policy.q_value(*tensors),
         }
     for name, model in (("bcq", bcq), ("ddpg", ddpg), ("dqn", dqn)):
-        values = protocol.q_estimate(model, obs, actions)
+        values = q_estimates.q_estimate(model, obs, actions)
         assert values.shape == (7,)
         np.testing.assert_allclose(values, own[name].numpy().ravel(), rtol=1e-6)
     for cls in (BC, VAEBC):
         assert (
-            protocol.q_estimate(cls("MlpPolicy", "Pendulum-v1", policy_kwargs=SMALL_NET, **kwargs), obs, actions)
+            q_estimates.q_estimate(cls("MlpPolicy", "Pendulum-v1", policy_kwargs=SMALL_NET, **kwargs), obs, actions)
             is None
         )
-    mean, std = protocol.value_estimate(bcq, pendulum_buffer, np.random.default_rng(0), batch_size=100)
+    mean, std = q_estimates.value_estimate(bcq, pendulum_buffer, np.random.default_rng(0), batch_size=100)
     drawn = np.random.default_rng(0).integers(0, 450, size=100)  # the estimate's pairs: 100 uniform buffer indices
-    by_hand = protocol.q_estimate(bcq, pendulum_buffer.observations[drawn, 0], pendulum_buffer.actions[drawn, 0])
+    by_hand = q_estimates.q_estimate(bcq, pendulum_buffer.observations[drawn, 0], pendulum_buffer.actions[drawn, 0])
     assert (mean, std) == pytest.approx((by_hand.mean(), by_hand.std()), rel=1e-6)
 
 
@@ -199,7 +201,7 @@ def test_protocol_acts_as_the_paper_unless_told(pendulum_buffer, tmp_path, cls, 
     )  # fmt: skip
     model.learn(4, callback=callback)
     assert flags and set(flags) == {expected}  # evaluation and true-value rollouts alike
-    with np.load(tmp_path / protocol.EVALUATIONS_NAME) as data:
+    with np.load(tmp_path / records.EVALUATIONS_NAME) as data:
         assert bool(data["deterministic"]) is expected and list(data["timesteps"]) == [4]
 
 
@@ -224,7 +226,7 @@ def test_concurrent_protocol_records_learners_and_behavioral_agent(tmp_path: pat
     learner = np.load(tmp_path / "protocol" / "bcq" / "values.npz")
     np.testing.assert_array_equal(learner["timesteps"], [50, 100, 150, 200, 250, 300])
     np.testing.assert_array_equal(learner["true_timesteps"], [150, 300])
-    assert str(learner["true_kind"]) == protocol.RESTORED and np.all(learner["true_replay_error"] < 1e-4)
+    assert str(learner["true_kind"]) == true_values.RESTORED and np.all(learner["true_replay_error"] < 1e-4)
     assert learner["true_returns"].shape == (2, 4) and np.all(learner["true_lengths"] >= 1)
     behavioral = np.load(tmp_path / "protocol" / "behavioral" / "values.npz")
     assert behavioral["timesteps"].size == 6 and behavioral["true_timesteps"].size == 0
@@ -232,18 +234,18 @@ def test_concurrent_protocol_records_learners_and_behavioral_agent(tmp_path: pat
 
 
 def test_value_logs_resume_at_a_checkpoint(tmp_path: pathlib.Path) -> None:
-    log = protocol.ValueLog(tmp_path / "values.npz")
+    log = records.ValueLog(tmp_path / "values.npz")
     for step in (100, 200, 300):
         log.add_estimate(step, float(step), 1.0)
-    estimate = protocol.TrueValue(protocol.RESTORED, np.ones(2), np.ones(2, dtype=np.int64), np.zeros(2))
+    estimate = true_values.TrueValue(true_values.RESTORED, np.ones(2), np.ones(2, dtype=np.int64), np.zeros(2))
     log.add_true_value(300, estimate, 0.99, None)
-    resumed = protocol.ValueLog(tmp_path / "values.npz")
+    resumed = records.ValueLog(tmp_path / "values.npz")
     resumed.resume(200)  # the run continues from a checkpoint at step 200: later records are redone
     assert resumed.timesteps == [100, 200] and resumed.true_timesteps == []
-    evaluations = protocol.EvaluationLog(tmp_path / "evaluations.npz")
+    evaluations = records.EvaluationLog(tmp_path / "evaluations.npz")
     evaluations.add(100, [1.0, 2.0], [5, 5])
     evaluations.add(200, [3.0, 4.0], [5, 5])
-    again = protocol.EvaluationLog(tmp_path / "evaluations.npz")
+    again = records.EvaluationLog(tmp_path / "evaluations.npz")
     again.resume(150)
     assert again.timesteps == [100] and np.load(tmp_path / "evaluations.npz")["results"].shape == (1, 2)
 
@@ -588,7 +590,7 @@ def test_two_run_grid_on_the_local_backend(finished_grid: pathlib.Path) -> None:
     values = np.load(run / "values.npz")
     np.testing.assert_array_equal(values["timesteps"], [50, 100, 150, 200])
     np.testing.assert_array_equal(values["true_timesteps"], [100, 200])
-    assert str(values["true_kind"]) == protocol.RESTORED and np.all(values["true_replay_error"] < 1e-4)
+    assert str(values["true_kind"]) == true_values.RESTORED and np.all(values["true_replay_error"] < 1e-4)
     assert list((run / "zoo" / "bcq").glob("Pendulum-v1_1/Pendulum-v1.zip"))  # rl_zoo3's own layout
     assert (finished_grid / "runs/Pendulum-v1/random/offline_ddpg/seed_0/done.json").is_file()
 
@@ -598,7 +600,7 @@ def test_plotting_a_finished_grid_writes_the_figures(finished_grid: pathlib.Path
     assert sorted(path.name for path in written) == ["figure5.pdf", "figure5.png"]
     assert (tmp_path / "figure5.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (tmp_path / "figure5.pdf").read_bytes()[:5] == b"%PDF-"
-    _, text = figures.write_table(finished_grid, "figure5", out=tmp_path / "table.md")
+    _, text = tables.write_table(finished_grid, "figure5", out=tmp_path / "table.md")
     returns_table = text.split("Final value estimate")[0]
     rows = {line.split("|")[1].strip(): line for line in returns_table.splitlines() if line.startswith("| ")}
     assert "(1)" in rows["BCQ"] and "(1)" in rows["DDPG"] and "(1)" in rows["Behavioral (batch; concurrent: agent)"]
@@ -620,7 +622,7 @@ def test_plotting_a_finished_grid_writes_the_figures(finished_grid: pathlib.Path
     copy = tmp_path / "copy"
     shutil.copytree(finished_grid, copy)
     (copy / "runs/Pendulum-v1/random/bcq/seed_0/done.json").unlink()
-    panel = figures.load_panel(copy, "Pendulum-v1", "random", ["bcq", "offline_ddpg"])
+    panel = figure_data.load_panel(copy, "Pendulum-v1", "random", ["bcq", "offline_ddpg"])
     assert "bcq" not in panel.returns and len(panel.returns["offline_ddpg"]) == 1 and len(panel.batch_returns) == 1
 
     assert cli(["figure5", "--scale", "tiny", "--env", "Pendulum-v1", "--out", str(finished_grid), "--plot-only"]) == 0
@@ -648,33 +650,33 @@ def test_the_iqm_of_a_cell_is_the_mean_of_its_middle_half_with_a_reproducible_in
     middle = sorted(EIGHT_SEEDS)[2:6]
     assert np.mean(middle) not in (np.mean(EIGHT_SEEDS), np.median(EIGHT_SEEDS))
     state = np.random.get_state()
-    text = figures._iqm_interval(EIGHT_SEEDS)
+    text = tables._iqm_interval(EIGHT_SEEDS)
     iqm, low, high = _interval(text)
     assert iqm == pytest.approx(np.mean(middle), abs=0.05)
     assert low < iqm < high
-    assert figures._iqm_interval(EIGHT_SEEDS) == text  # the same results, the same text
+    assert tables._iqm_interval(EIGHT_SEEDS) == text  # the same results, the same text
     assert np.array_equal(np.random.get_state()[1], state[1])  # NumPy's global random state is put back
     # One seed: the IQM is that value, and no interval; no seeds: a dash, as for mean ± std.
-    assert figures._iqm_interval([-391.84]) == "IQM -391.8 [–]"
-    assert figures._iqm_interval([]) == "–" and figures._cell([]) == "–"
+    assert tables._iqm_interval([-391.84]) == "IQM -391.8 [–]"
+    assert tables._iqm_interval([]) == "–" and tables._cell([]) == "–"
 
 
 def test_the_tables_show_the_iqm_beside_mean_and_std() -> None:
     scores = ReferenceScores(0.0, 200.0)
     steps = np.array([100, 200])
-    panel = figures.PanelResults("Pendulum-v1", "random", batch_returns=[-1200.0], batch_seeds=[0])
+    panel = figure_data.PanelResults("Pendulum-v1", "random", batch_returns=[-1200.0], batch_seeds=[0])
     panel.returns = {
-        "bcq": [figures.Curve(k, steps, np.array([0.0, r]), scores) for k, r in enumerate(EIGHT_SEEDS)],
-        "offline_ddpg": [figures.Curve(0, steps, np.array([0.0, -500.0]))],
+        "bcq": [figure_data.Curve(k, steps, np.array([0.0, r]), scores) for k, r in enumerate(EIGHT_SEEDS)],
+        "offline_ddpg": [figure_data.Curve(0, steps, np.array([0.0, -500.0]))],
     }
-    text = figures.summary_table([panel], ["bcq", "offline_ddpg", "bc"])
+    text = tables.summary_table([panel], ["bcq", "offline_ddpg", "bc"])
     returns, normalized = text.split("Final value estimate")[0].split("Final normalised return")
-    assert f"95% stratified bootstrap CI, rliable, {figures.IQM_REPS} repetitions" in returns.splitlines()[0]
+    assert f"95% stratified bootstrap CI, rliable, {tables.IQM_REPS} repetitions" in returns.splitlines()[0]
     assert "95% stratified bootstrap CI" in normalized.splitlines()[0]
     rows = {line.split("|")[1].strip(): line.split("|")[2].strip() for line in returns.splitlines() if "| " in line}
     mean_std, iqm = rows["BCQ"].split("; ")
     assert mean_std == f"{np.mean(EIGHT_SEEDS):.1f} ± {np.std(EIGHT_SEEDS):.1f} (8)"
-    assert iqm == figures._iqm_interval(EIGHT_SEEDS) and _interval(iqm)[0] == pytest.approx(4.5, abs=0.05)
+    assert iqm == tables._iqm_interval(EIGHT_SEEDS) and _interval(iqm)[0] == pytest.approx(4.5, abs=0.05)
     assert rows["DDPG"] == "-500.0 ± 0.0 (1); IQM -500.0 [–]" and rows["BC"] == "–"
     assert rows["Behavioral (batch; concurrent: agent)"] == "-1200.0 ± 0.0 (1); IQM -1200.0 [–]"
     # The normalised table: the same cells on 100 x R / 200.
@@ -688,19 +690,21 @@ def test_the_tables_show_the_iqm_beside_mean_and_std() -> None:
 
 def test_behavioural_curves_are_cut_to_the_learners_range() -> None:
     steps = np.arange(5_000, 100_001, 5_000)
-    panel = figures.PanelResults("Hopper-v5", "fixed")
+    panel = figure_data.PanelResults("Hopper-v5", "fixed")
     panel.returns = {
-        "bcq": [figures.Curve(0, np.arange(5_000, 25_001, 5_000), np.ones(5))],
-        figures.BEHAVIORAL: [figures.Curve(0, steps, steps / 100.0)],
+        "bcq": [figure_data.Curve(0, np.arange(5_000, 25_001, 5_000), np.ones(5))],
+        figure_data.BEHAVIORAL: [figure_data.Curve(0, steps, steps / 100.0)],
     }
     empty = np.zeros(0)
-    panel.values = {figures.BEHAVIORAL: [figures.ValueCurve(0, steps, steps / 10.0, empty, empty, empty, "restored")]}
-    last = figures._last_iteration(panel, ["bcq"])
-    clipped = figures._clipped(panel, last)
+    panel.values = {
+        figure_data.BEHAVIORAL: [figure_data.ValueCurve(0, steps, steps / 10.0, empty, empty, empty, "restored")]
+    }
+    last = figure_data.last_iteration(panel, ["bcq"])
+    clipped = figure_data.cut_behavioral(panel, last)
     assert last == 25_000
-    assert clipped.returns[figures.BEHAVIORAL][0].returns.max() == 250.0  # not 1000: the y-range is the plotted one
-    assert clipped.values[figures.BEHAVIORAL][0].timesteps.max() == 25_000
-    assert panel.returns[figures.BEHAVIORAL][0].timesteps.max() == 100_000  # the loaded results are not changed
+    assert clipped.returns[figure_data.BEHAVIORAL][0].returns.max() == 250.0  # not 1000: the y-range is the plotted one
+    assert clipped.values[figure_data.BEHAVIORAL][0].timesteps.max() == 25_000
+    assert panel.returns[figure_data.BEHAVIORAL][0].timesteps.max() == 100_000  # the loaded results are not changed
 
 
 def test_resumed_grid_skips_finished_runs(finished_grid: pathlib.Path) -> None:
@@ -877,8 +881,8 @@ def test_the_authors_code_runs_as_a_grid_task_under_the_protocol(tmp_path: pathl
     with np.load(run / "evaluations.npz") as data:  # the protocol's records, as for our own runs
         assert list(data["timesteps"]) == [100, 200] and not bool(data["deterministic"])
     with np.load(run / "values.npz") as data:
-        assert list(data["timesteps"]) == [50, 100, 150, 200] and str(data["true_kind"]) == protocol.RESTORED
-    _, text = figures.write_table(tmp_path / "grid", "figure5", ["Pendulum-v1"], out=tmp_path / "table.md")
+        assert list(data["timesteps"]) == [50, 100, 150, 200] and str(data["true_kind"]) == true_values.RESTORED
+    _, text = tables.write_table(tmp_path / "grid", "figure5", ["Pendulum-v1"], out=tmp_path / "table.md")
     assert "BCQ (author's code)" in text
     # Code that differs from what the grid planned with is refused, not run.
     (fake_author_code / "BCQ.py").write_text(FAKE_AUTHOR_BCQ + "\n# edited\n")

@@ -28,7 +28,7 @@ from stable_baselines3.common.monitor import Monitor
 
 from sb3_bcq import BC, BCQ, DiscretizedDQN, OfflineDDPG
 from sb3_bcq.datasets.simstate import capture, describe, restore
-from sb3_bcq.experiments.protocol import TrueValueEstimator
+from sb3_bcq.evaluation.true_values import TrueValueEstimator
 
 pytestmark = pytest.mark.expensive
 

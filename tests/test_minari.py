@@ -182,9 +182,11 @@ def test_round_trip_keeps_transitions_that_do_not_chain(cache, tmp_path):
 
 
 def test_grids_and_the_protocol_take_a_minari_dataset(cache, tmp_path):
-    from sb3_bcq.experiments.figures import PanelResults, read_evaluations, summary_table
+    from sb3_bcq.experiments.figure_data import PanelResults, read_evaluations
     from sb3_bcq.experiments.planning import GridError, GridSpec, plan
-    from sb3_bcq.experiments.protocol import EVALUATIONS_NAME, ProtocolCallback
+    from sb3_bcq.experiments.protocol import ProtocolCallback
+    from sb3_bcq.experiments.records import EVALUATIONS_NAME
+    from sb3_bcq.experiments.tables import summary_table
     from sb3_bcq.experiments.task import zoo_argv
 
     rng = np.random.default_rng(6)

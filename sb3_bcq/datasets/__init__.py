@@ -1,7 +1,8 @@
 """The paper's datasets (Section 3.2, Appendices B-D), collected by SB3's own ``DDPG``.
 
-One module per job: the paper's behavioural DDPG (:mod:`sb3_bcq.datasets.behavioral`), training it resumably and
-selecting experts (:mod:`sb3_bcq.datasets.training`), the datasets a fixed policy collects (imitation, noisy
+One module per job: the paper's behavioural DDPG and its settings (:mod:`sb3_bcq.datasets.behavioral`), its resumable
+training run (:mod:`sb3_bcq.datasets.behavioral_run`), one trained agent saved (:mod:`sb3_bcq.datasets.training`),
+Batch 3's experts (:mod:`sb3_bcq.datasets.experts`), the datasets a fixed policy collects (imitation, noisy
 expert, random: :mod:`sb3_bcq.datasets.collected`), the fixed buffer (:mod:`sb3_bcq.datasets.fixed`), the
 concurrent run (:mod:`sb3_bcq.datasets.concurrent`), Discrete BCQ's batches collected by SB3's DQN
 (:mod:`sb3_bcq.datasets.discrete`), dataset folders with provenance in SB3's pickle and a
@@ -25,12 +26,13 @@ from sb3_bcq.datasets.collected import make_imitation, make_noisy_expert, make_r
 from sb3_bcq.datasets.concurrent import ConcurrentObserver, OfflineLearner, run_concurrent
 from sb3_bcq.datasets.d4rl import load_d4rl
 from sb3_bcq.datasets.discrete import make_discrete, train_behavioral_dqn
+from sb3_bcq.datasets.experts import load_expert, train_experts
 from sb3_bcq.datasets.fixed import make_fixed
 from sb3_bcq.datasets.imported import add_reference_scores, reference_scores
 from sb3_bcq.datasets.io import Dataset, convert, load_dataset, load_provenance, load_sim_states, write_dataset
 from sb3_bcq.datasets.minari import export_minari, load_minari
 from sb3_bcq.datasets.simstate import SimStateRecorder, SimStates, restore
-from sb3_bcq.datasets.training import load_expert, train_behavioral, train_experts
+from sb3_bcq.datasets.training import train_behavioral
 
 __all__ = [
     "ConcurrentObserver",

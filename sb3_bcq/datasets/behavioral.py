@@ -19,10 +19,14 @@ the start. The first gradient steps therefore come after the episode that crosse
 Experts may instead be SB3's ``TD3`` (:func:`make_expert_td3`, ``algo="td3"`` in :func:`make_behavioral_agent`): a
 stated deviation for scales whose DDPG experts stay weak in their budget (the author advises either for the experts,
 sfujim/BCQ issue #11). The behavioural agents of Batches 1 and 2 are always the paper's DDPG.
+
+A run's choice among these is one :class:`BehavioralSettings`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -38,6 +42,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 # LateActionCritic and PaperDDPGPolicy keep their old import path here (zoo configs name
 # sb3_bcq.datasets.behavioral.PaperDDPGPolicy); they live with the DDPG baseline, which trains with them too.
 from sb3_bcq.baselines.paper_ddpg import PAPER_NET_ARCH, LateActionCritic, PaperDDPGPolicy  # noqa: F401
+from sb3_bcq.common.arguments import positive_int, standard_deviation
 from sb3_bcq.datasets.simstate import SimStateRecorder
 
 # Appendix D: "randomly selects actions for the first 10k time steps for HalfCheetah-v1, and 1k time steps for
@@ -47,6 +52,7 @@ PAPER_LEARNING_STARTS = {"HalfCheetah": 10_000, "Hopper": 1_000, "Walker2d": 1_0
 DEFAULT_LEARNING_STARTS = 1_000
 # What a behavioural or expert run trains, by the name its settings record (``algo``; absent: the paper's DDPG).
 BEHAVIORAL_ALGOS: dict[str, type[DDPG] | type[TD3]] = {"ddpg": DDPG, "td3": TD3}
+PAPER_EXPLORATION_STD = 0.1  # Table 1's exploration policy; Batch 2's behavioural DDPG; the experts
 # Second word of the seed of every noise generator, so that it never shares a stream with the env seeded alike.
 NOISE_STREAM = 0x5B3
 
@@ -317,3 +323,53 @@ def behavioral_class(algo: str) -> type[DDPG] | type[TD3]:
     if algo not in BEHAVIORAL_ALGOS:
         raise ValueError(f"unknown behavioural algorithm {algo!r} (known: {', '.join(BEHAVIORAL_ALGOS)})")
     return BEHAVIORAL_ALGOS[algo]
+
+
+@dataclass(frozen=True)
+class BehavioralSettings:
+    """
+    The agent a behavioural run trains: :func:`make_behavioral_agent`'s arguments beside the env, seed and device,
+    checked once. A run's checkpoint must match them to be resumed.
+
+    :param buffer_size: replay buffer rows
+    :param exploration_std: σ of the Gaussian exploration noise, in the scaled action space (0.1, Table 1)
+    :param paper: Appendix D's DDPG (True) or SB3's stock settings (False, the paper's DDPG only)
+    :param learning_starts: uniformly random warm-up steps (None: :func:`paper_learning_starts` with ``paper``,
+        SB3's default otherwise)
+    :param net_arch: hidden sizes (None: 400-300)
+    :param ddpg_kwargs: further ``DDPG`` (or ``TD3``) arguments, applied last
+    :param algo: a name of :data:`BEHAVIORAL_ALGOS` (``"td3"``: experts only)
+    """
+
+    buffer_size: int
+    exploration_std: float = PAPER_EXPLORATION_STD
+    paper: bool = True
+    learning_starts: int | None = None
+    net_arch: Sequence[int] | None = None
+    ddpg_kwargs: Mapping[str, Any] | None = None
+    algo: str = "ddpg"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "exploration_std", standard_deviation("exploration_std", self.exploration_std))
+        object.__setattr__(self, "buffer_size", positive_int("buffer_size", self.buffer_size))
+        behavioral_class(self.algo)
+        if self.algo != "ddpg" and not self.paper:
+            raise ValueError(
+                f"paper=False (--stock) is SB3's stock DDPG; the {self.algo} expert has settings of its own"
+            )
+        if self.net_arch is not None:
+            object.__setattr__(self, "net_arch", tuple(self.net_arch))
+
+    def to_kwargs(self) -> dict[str, Any]:
+        """
+        :return: the arguments of :func:`make_behavioral_agent`, as a run records them; ``algo`` only for another
+            agent than the paper's DDPG, whose runs record the settings they always did
+        """
+        return {
+            **({"paper": self.paper} if self.algo == "ddpg" else {"algo": self.algo}),
+            "exploration_std": self.exploration_std,
+            "learning_starts": self.learning_starts,
+            "buffer_size": self.buffer_size,
+            "net_arch": None if self.net_arch is None else list(self.net_arch),
+            **(self.ddpg_kwargs or {}),
+        }

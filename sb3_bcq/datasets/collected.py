@@ -28,9 +28,9 @@ from sb3_bcq.common.arguments import positive_int, probability, random_seed, sta
 from sb3_bcq.common.envs import unscale_action
 from sb3_bcq.common.files import claimed_output
 from sb3_bcq.datasets.behavioral import NOISE_STREAM, check_env
+from sb3_bcq.datasets.experts import load_expert
 from sb3_bcq.datasets.io import MODEL_NAME, PROVENANCE_NAME, DatasetResult, file_sha256, write_dataset
 from sb3_bcq.datasets.simstate import SimStateBuffer, SimStateSpec, capture, describe
-from sb3_bcq.datasets.training import load_expert
 
 PAPER_NOISY_RANDOM_PROB = 0.3  # Batch 4: "selecting actions randomly with probability 0.3"
 PAPER_NOISY_STD = 0.3  # Batch 4: "adding Gaussian noise N(0, 0.3) to the remaining actions"
@@ -137,7 +137,7 @@ def make_imitation(
     Batch 3 (imitation): a trained expert collects ``size`` transitions with no noise; every stored action is the
     expert's deterministic action, scaled.
 
-    :param expert: the expert (see :func:`~sb3_bcq.datasets.training.load_expert`)
+    :param expert: the expert (see :func:`~sb3_bcq.datasets.experts.load_expert`)
     :param size: number of transitions (1M in the paper)
     :param out: the dataset folder
     :param env_id: the env (None: the one the expert was trained on)
@@ -184,7 +184,7 @@ def make_noisy_expert(
     the scaled range [-1, 1]; the others are ``clip(expert + N(0, σ), -1, 1)``. The per-transition flag
     ``random_action`` is stored with the data.
 
-    :param expert: the expert (see :func:`~sb3_bcq.datasets.training.load_expert`)
+    :param expert: the expert (see :func:`~sb3_bcq.datasets.experts.load_expert`)
     :param size: number of transitions (100k in the paper)
     :param out: the dataset folder
     :param env_id: the env (None: the one the expert was trained on)

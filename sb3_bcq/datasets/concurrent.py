@@ -1,6 +1,6 @@
 """Batch 2, concurrent learning (Section 3.2): offline learners train on the growing buffer of an online DDPG.
 
-The behavioural DDPG (N(0, 0.1) exploration, :class:`~sb3_bcq.datasets.training.BehavioralRun`) trains for
+The behavioural DDPG (N(0, 0.1) exploration, :class:`~sb3_bcq.datasets.behavioral_run.BehavioralRun`) trains for
 ``steps`` env steps; after each of its rollouts every offline learner takes as many gradient steps on the DDPG's own
 replay buffer as the DDPG takes; all agents are evaluated on identically seeded envs every ``eval_freq`` steps. The
 final buffer is kept as a dataset.
@@ -26,21 +26,15 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 
-from sb3_bcq.common.arguments import non_negative_int, positive_int, random_seed, standard_deviation
+from sb3_bcq.common.arguments import non_negative_int, positive_int, random_seed
 from sb3_bcq.common.buffers import n_transitions
 from sb3_bcq.common.envs import make_eval_env
 from sb3_bcq.common.evaluation import EVAL_SEED_OFFSET, PAPER_EVAL_EPISODES, PAPER_EVAL_FREQ, evaluate
 from sb3_bcq.common.files import building, claimed_output, jsonable, savez, write_json
 from sb3_bcq.common.offline import OfflineAlgorithm
+from sb3_bcq.datasets.behavioral import PAPER_EXPLORATION_STD, BehavioralSettings
+from sb3_bcq.datasets.behavioral_run import DEFAULT_CHECKPOINT_FREQ, BehavioralRun, as_callbacks, run_config
 from sb3_bcq.datasets.io import MODEL_NAME, package_versions, utc_now, write_dataset
-from sb3_bcq.datasets.training import (
-    DEFAULT_CHECKPOINT_FREQ,
-    PAPER_EXPLORATION_STD,
-    BehavioralRun,
-    as_callbacks,
-    ddpg_settings,
-    run_config,
-)
 
 BEHAVIORAL = "behavioral"  # the DDPG's own results, beside the learners'
 LIVE_NAME = "live"  # <out>.partial/live/<agent>/evaluations.npz: the evaluations so far
@@ -96,7 +90,8 @@ def _describe(factory: LearnerFactory) -> Any:
     return f"{getattr(factory, '__module__', '?')}.{getattr(factory, '__qualname__', type(factory).__qualname__)}"
 
 
-def _check_learners(learners: Mapping[str, LearnerFactory]) -> dict[str, LearnerFactory]:
+def _check_factories(learners: Mapping[str, LearnerFactory]) -> dict[str, LearnerFactory]:
+    """:return: ``run_concurrent``'s ``learners``, name -> learner factory, checked"""
     if not isinstance(learners, Mapping):
         raise ValueError(
             "learners must map names to learner factories, e.g. {'bcq': OfflineLearner(BCQ, env_id)}, got "
@@ -141,17 +136,17 @@ def _write_evaluations(path: pathlib.Path, history: dict[str, list]) -> None:
     )
 
 
-class _Learners:
+class _ConcurrentState:
     """
     The offline learners of a concurrent run and the evaluations of every agent: what the run's checkpoints keep
-    beside the DDPG (a :class:`~sb3_bcq.datasets.training.CheckpointExtra`).
+    beside the DDPG (a :class:`~sb3_bcq.datasets.behavioral_run.CheckpointExtra`).
 
     :param factories: name -> learner factory
     """
 
     def __init__(self, factories: dict[str, LearnerFactory]) -> None:
         self.factories = factories
-        self.agents: dict[str, OfflineAlgorithm] = {}
+        self.learners: dict[str, OfflineAlgorithm] = {}
         self.histories = {name: _empty_history() for name in [BEHAVIORAL, *factories]}
 
     def _build(self, name: str, buffer: ReplayBuffer) -> OfflineAlgorithm:
@@ -165,12 +160,12 @@ class _Learners:
     def build(self, buffer: ReplayBuffer) -> None:
         """Build the learners that no checkpoint brought back, on the DDPG's buffer."""
         for name in self.factories:
-            if name not in self.agents:
-                self.agents[name] = self._build(name, buffer)
+            if name not in self.learners:
+                self.learners[name] = self._build(name, buffer)
 
     def save(self, folder: pathlib.Path) -> dict[str, Any]:
-        for name, agent in self.agents.items():
-            agent.save(folder / f"learner_{name}.zip")
+        for name, learner in self.learners.items():
+            learner.save(folder / f"learner_{name}.zip")
         return {"histories": self.histories}
 
     def load(self, folder: pathlib.Path, record: dict[str, Any], model: DDPG) -> None:
@@ -179,7 +174,7 @@ class _Learners:
             # Built first for its class, env and device, then replaced by the checkpoint's learner (its networks,
             # optimizers and update count).
             fresh = self._build(name, buffer)
-            self.agents[name] = type(fresh).load(
+            self.learners[name] = type(fresh).load(
                 folder / f"learner_{name}.zip", env=fresh.get_env(), device=fresh.device, replay_buffer=buffer
             )
         self.histories.update(record["histories"])
@@ -199,7 +194,7 @@ class _ConcurrentCallback(BaseCallback):
     def __init__(
         self,
         run: BehavioralRun,
-        learners: _Learners,
+        state: _ConcurrentState,
         eval_freq: int,
         n_eval_episodes: int,
         eval_seed: int,
@@ -207,13 +202,13 @@ class _ConcurrentCallback(BaseCallback):
     ) -> None:
         super().__init__()
         self.run = run
-        self.learners = learners
+        self.state = state
         self.eval_freq = eval_freq
         self.n_eval_episodes = n_eval_episodes
         self.eval_seed = eval_seed
         self.eval_deterministic = eval_deterministic
         self.live = run.partial / LIVE_NAME
-        self.eval_envs = {name: make_eval_env(run.env_id) for name in learners.histories}
+        self.eval_envs = {name: make_eval_env(run.env_id) for name in state.histories}
         self.rollout_steps = 0
 
     def _on_rollout_start(self) -> None:
@@ -236,16 +231,16 @@ class _ConcurrentCallback(BaseCallback):
         gradient_steps = model.gradient_steps if model.gradient_steps >= 0 else self.rollout_steps
         if gradient_steps <= 0:
             return
-        for learner in self.learners.agents.values():
+        for learner in self.state.learners.values():
             if n_transitions(model.replay_buffer) >= learner.batch_size:
                 learner.train(gradient_steps=gradient_steps, batch_size=learner.batch_size)
             learner.num_timesteps = model.num_timesteps
 
     def evaluate_all(self, steps: int) -> None:
         """Evaluate every agent on an env seeded the same way for all of them."""
-        histories = self.learners.histories
+        histories = self.state.histories
         seed = self.eval_seed + len(histories[BEHAVIORAL]["timesteps"])
-        agents: dict[str, Any] = {BEHAVIORAL: self.model, **self.learners.agents}
+        agents: dict[str, Any] = {BEHAVIORAL: self.model, **self.state.learners}
         for name, agent in agents.items():
             deterministic = True if name == BEHAVIORAL else self.eval_deterministic  # the DDPG acts without noise
             result = evaluate(agent, self.eval_envs[name], self.n_eval_episodes, seed, deterministic)
@@ -277,8 +272,7 @@ def _write_run(
     out: pathlib.Path,
     overwrite: bool,
     run: BehavioralRun,
-    learners: _Learners,
-    exploration_std: float,
+    state: _ConcurrentState,
     evaluation: dict[str, Any],
 ) -> dict[str, dict[str, list]]:
     """
@@ -287,20 +281,20 @@ def _write_run(
 
     :return: every agent's evaluations
     """
-    final = learners.finals()
-    names = list(learners.agents)
+    final = state.finals()
+    names = list(state.learners)
     provenance = {
         "env_id": run.env_id,
         "kind": "concurrent",
         "paper": "Batch 2 (concurrent learning), Section 3.2 and Appendix C",
-        "noise": run.noise_record(exploration_std),
+        "noise": run.noise_record(),
         "seeds": {"seed": run.seed},
         "behavioral": {**run.behavioral_record(), "file": MODEL_NAME},
         "learners": names,
         "sim_state": run.spec.to_json(),
     }
     with building(out, overwrite) as tmp:
-        for name, agent in [(BEHAVIORAL, run.model), *learners.agents.items()]:
+        for name, agent in [(BEHAVIORAL, run.model), *state.learners.items()]:
             (tmp / name).mkdir()
             agent.save(tmp / name / "model.zip")
             if final[name]["timesteps"]:
@@ -384,14 +378,21 @@ def run_concurrent(
     :return: the evaluations, the dataset and the trained agents
     """
     steps, seed, out = positive_int("steps", steps), random_seed("seed", seed), pathlib.Path(out)
-    exploration_std = standard_deviation("exploration_std", exploration_std)
+    # buffer_size = steps: the learners train on every transition, and the dataset keeps them all.
+    behavioral = BehavioralSettings(
+        buffer_size=steps,
+        exploration_std=exploration_std,
+        paper=paper,
+        learning_starts=learning_starts,
+        net_arch=net_arch,
+        ddpg_kwargs=ddpg_kwargs,
+    )
     n_eval_episodes = positive_int("n_eval_episodes", n_eval_episodes)
     eval_freq = non_negative_int("eval_freq", eval_freq)
-    factories = _check_learners(learners)
-    model_kwargs = ddpg_settings(paper, exploration_std, learning_starts, steps, net_arch, ddpg_kwargs)
+    factories = _check_factories(learners)
     config = run_config(
         env_id,
-        model_kwargs,
+        behavioral,
         kind="concurrent",
         steps=steps,
         seed=seed,
@@ -400,19 +401,19 @@ def run_concurrent(
         n_eval_episodes=n_eval_episodes,
     )
     with claimed_output(out, overwrite, folder=True):
-        state = _Learners(factories)
+        state = _ConcurrentState(factories)
         options = {"checkpoint_freq": checkpoint_freq, "resume": resume, "device": device}
-        run = BehavioralRun(out, config, model_kwargs, extra=state, **options)
+        run = BehavioralRun(out, config, behavioral, extra=state, **options)
         run.setup()
         state.build(run.model.replay_buffer)
         eval_seed = seed + EVAL_SEED_OFFSET
         extra_callbacks = as_callbacks(callback)
         for observer in extra_callbacks:
             if isinstance(observer, ConcurrentObserver):
-                observer.learners, observer.sim_states = dict(state.agents), run.states
+                observer.learners, observer.sim_states = dict(state.learners), run.states
         concurrent = _ConcurrentCallback(run, state, eval_freq, n_eval_episodes, eval_seed, eval_deterministic)
         run.learn([concurrent, *extra_callbacks], progress_bar)
         evaluation = {"freq": eval_freq, "n_episodes": n_eval_episodes, "seed": eval_seed}
-        final = _write_run(out, overwrite, run, state, exploration_std, evaluation)
+        final = _write_run(out, overwrite, run, state, evaluation)
         run.finish()
-    return ConcurrentResult(out, final, out / "dataset", dict(state.agents), run.model)
+    return ConcurrentResult(out, final, out / "dataset", dict(state.learners), run.model)

@@ -9,16 +9,11 @@ from typing import Any
 
 from stable_baselines3.common.type_aliases import MaybeCallback
 
-from sb3_bcq.common.arguments import positive_int, random_seed, standard_deviation
+from sb3_bcq.common.arguments import positive_int, random_seed
 from sb3_bcq.common.files import claimed_output
+from sb3_bcq.datasets.behavioral import BehavioralSettings
+from sb3_bcq.datasets.behavioral_run import DEFAULT_CHECKPOINT_FREQ, BehavioralRun, as_callbacks, run_config
 from sb3_bcq.datasets.io import MODEL_NAME, PROVENANCE_NAME, DatasetResult, write_dataset
-from sb3_bcq.datasets.training import (
-    DEFAULT_CHECKPOINT_FREQ,
-    BehavioralRun,
-    as_callbacks,
-    ddpg_settings,
-    run_config,
-)
 
 PAPER_FIXED_STD = 0.5  # Batch 1: "large amounts of Gaussian noise, N(0, 0.5)"
 
@@ -66,18 +61,25 @@ def make_fixed(
     :return: the dataset, with the trained DDPG
     """
     steps, seed, out = positive_int("steps", steps), random_seed("seed", seed), pathlib.Path(out)
-    exploration_std = standard_deviation("exploration_std", exploration_std)
-    model_kwargs = ddpg_settings(paper, exploration_std, learning_starts, steps, net_arch, ddpg_kwargs)
-    config = run_config(env_id, model_kwargs, kind="fixed", steps=steps, seed=seed)
+    # buffer_size = steps: the dataset is every transition, none overwritten.
+    behavioral = BehavioralSettings(
+        buffer_size=steps,
+        exploration_std=exploration_std,
+        paper=paper,
+        learning_starts=learning_starts,
+        net_arch=net_arch,
+        ddpg_kwargs=ddpg_kwargs,
+    )
+    config = run_config(env_id, behavioral, kind="fixed", steps=steps, seed=seed)
     with claimed_output(out, overwrite, folder=True):
-        run = BehavioralRun(out, config, model_kwargs, checkpoint_freq=checkpoint_freq, resume=resume, device=device)
+        run = BehavioralRun(out, config, behavioral, checkpoint_freq=checkpoint_freq, resume=resume, device=device)
         run.setup()
         run.learn(as_callbacks(callback), progress_bar)
         provenance = {
             "env_id": env_id,
             "kind": "fixed",
             "paper": "Batch 1 (fixed buffer), Section 3.2 and Appendix C",
-            "noise": run.noise_record(exploration_std),
+            "noise": run.noise_record(),
             "seeds": {"seed": seed},
             "behavioral": {**run.behavioral_record(), "file": MODEL_NAME},
             "sim_state": run.spec.to_json(),

@@ -125,9 +125,9 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
     carries one sample a' ~ π(·|s'), whose expectation is the target of the stochastic policy, E_{a'~π} Q'(s', a').
     Nothing is cached then.
 
-    ``predict`` follows π (env units), so that an ``EvalCallback`` on an FQE run reports π's returns, and the
-    experiments' ``TrueValueEstimator`` follows π while it reads FQE's own Q (``policy.q_value``) beside
-    (:func:`sb3_bcq.evaluate.true_values`).
+    ``predict`` follows π (env units), so that an ``EvalCallback`` on an FQE run reports π's returns, and
+    :class:`~sb3_bcq.evaluation.true_values.TrueValueEstimator` follows π while it reads FQE's own Q
+    (``policy.q_value``) beside (:func:`sb3_bcq.evaluate.true_values`).
 
     :param policy: the policy to evaluate (see above), or the path of a saved model of ours (an SB3 ``.zip``,
         loaded with :func:`sb3_bcq.evaluation.load_model`)

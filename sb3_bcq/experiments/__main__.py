@@ -25,7 +25,8 @@ import sys
 from collections.abc import Sequence
 
 from sb3_bcq.common.arguments import command_line, non_negative_int, positive_int
-from sb3_bcq.experiments.figures import FIGURES, plot_figure, write_table
+from sb3_bcq.experiments.figure_data import FIGURES
+from sb3_bcq.experiments.figures import plot_figure
 from sb3_bcq.experiments.folders import is_done
 from sb3_bcq.experiments.grid import format_status, grid_status, run_grid
 from sb3_bcq.experiments.planning import (
@@ -38,6 +39,7 @@ from sb3_bcq.experiments.planning import (
     plan,
 )
 from sb3_bcq.experiments.scales import SCALES
+from sb3_bcq.experiments.tables import write_table
 from sb3_bcq.experiments.task import run_task
 
 FIGURE_HELP = {

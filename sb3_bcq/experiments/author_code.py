@@ -35,18 +35,13 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_bcq.common.buffers import load_buffer, n_transitions
+from sb3_bcq.common.evaluation import PAPER_EVAL_EPISODES, PAPER_EVAL_FREQ
 from sb3_bcq.common.files import write_json
 from sb3_bcq.common.utils import flush_denormal
 from sb3_bcq.datasets.io import file_sha256, utc_now
-from sb3_bcq.experiments.protocol import (
-    DEFAULT_TRUE_VALUE_FREQ,
-    PAPER_EVAL_EPISODES,
-    PAPER_EVAL_FREQ,
-    PAPER_TRUE_VALUE_PAIRS,
-    PAPER_VALUE_BATCH,
-    PAPER_VALUE_FREQ,
-    ProtocolCallback,
-)
+from sb3_bcq.evaluation.q_estimates import PAPER_VALUE_BATCH
+from sb3_bcq.evaluation.true_values import PAPER_TRUE_VALUE_PAIRS
+from sb3_bcq.experiments.protocol import DEFAULT_TRUE_VALUE_FREQ, PAPER_VALUE_FREQ, ProtocolCallback
 
 AUTHOR_FILES = ("BCQ.py", "utils.py")
 AUTHOR_RECORD = "author.json"

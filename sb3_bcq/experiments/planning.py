@@ -530,7 +530,7 @@ def plan(spec: GridSpec) -> list[Task]:
                     # The author's code trains on a fixed batch: it has no concurrent mode (planning.py's docstring).
                     for algo in (algo for algo in spec.algorithms if algo != AUTHOR_ALGO):
                         base, hyperparams = spec.base_algorithm(algo)
-                        learner = zoo_block(base, env_id, scale, hyperparams)
+                        learner_block = zoo_block(base, env_id, scale, hyperparams)
                         add(
                             run_path(env_id, setting, algo, seed),
                             "concurrent",
@@ -539,7 +539,7 @@ def plan(spec: GridSpec) -> list[Task]:
                                 "seed": seed,
                                 "algo": base,
                                 "steps": scale.concurrent_steps,
-                                "learner": learner,
+                                "learner": learner_block,
                                 "learner_seed_offset": LEARNER_SEED_OFFSET,
                                 "protocol": protocol_params(scale),
                             },

@@ -22,9 +22,10 @@ from sb3_bcq.common.buffers import MINARI_PREFIX
 from sb3_bcq.common.files import read_json, write_text
 from sb3_bcq.datasets.collected import make_imitation, make_noisy_expert, make_random
 from sb3_bcq.datasets.concurrent import OfflineLearner, run_concurrent
+from sb3_bcq.datasets.experts import train_experts
 from sb3_bcq.datasets.fixed import make_fixed
 from sb3_bcq.datasets.io import file_sha256
-from sb3_bcq.datasets.training import train_behavioral, train_experts
+from sb3_bcq.datasets.training import train_behavioral
 from sb3_bcq.experiments.author_code import run as run_author_code
 from sb3_bcq.experiments.folders import TASK_NAME
 from sb3_bcq.experiments.lifetime import exit_with_parent
@@ -79,7 +80,7 @@ def _root_of(folder: pathlib.Path, path: str) -> pathlib.Path:
     return root
 
 
-def concurrent_learner(params: dict[str, Any]) -> OfflineLearner:
+def learner_factory(params: dict[str, Any]) -> OfflineLearner:
     """
     The learner of a concurrent cell, from its zoo config block: the block's policy (offline DDPG's is
     ``PaperDDPGPolicy``) and constructor arguments, and the cell's seed offset, so that the learner does not start
@@ -116,7 +117,7 @@ def _run_concurrent(folder: pathlib.Path, params: dict[str, Any], behavioral: di
         env_id,
         steps,
         folder / "concurrent",
-        learners={params["algo"]: concurrent_learner(params)},
+        learners={params["algo"]: learner_factory(params)},
         seed=seed,
         eval_freq=eval_freq,
         n_eval_episodes=n_eval_episodes,
