@@ -10,8 +10,19 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.logger import KVWriter
 
 SMALL_NET = {"net_arch": [32, 32]}
+
+
+class DumpedRows(KVWriter):
+    """An SB3 logger output that keeps each dump's ``train/`` values (floats) as one row."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict[str, float]] = []
+
+    def write(self, key_values: dict, key_excluded: dict, step: int = 0) -> None:
+        self.rows.append({k: float(v) for k, v in key_values.items() if k.startswith("train/")})
 
 
 def fill_random_buffer(env_id: str, n_steps: int, seed: int = 0, n_envs: int = 1) -> ReplayBuffer:

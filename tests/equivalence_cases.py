@@ -17,26 +17,16 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.logger import Logger
 
-from tests.conftest import fill_random_buffer
+from tests.conftest import DumpedRows, fill_random_buffer
 
 N_ITERATIONS = 200
 SMALL = {"net_arch": [16, 16]}
 
 
-class _Rows(KVWriter):
-    """Keeps each dump's ``train/`` values (floats) as one row."""
-
-    def __init__(self) -> None:
-        self.rows: list[dict[str, float]] = []
-
-    def write(self, key_values: dict[str, Any], key_excluded: dict[str, Any], step: int = 0) -> None:
-        self.rows.append({k: float(v) for k, v in key_values.items() if k.startswith("train/")})
-
-
 def _run(model: Any, iterations: int = N_ITERATIONS) -> dict[str, np.ndarray]:
-    writer = _Rows()
+    writer = DumpedRows()
     model.set_logger(Logger(folder=None, output_formats=[writer]))
     model.learn(iterations, log_interval=1)
     return _result(writer.rows, model.policy)
@@ -122,7 +112,7 @@ def stacked_bcq() -> dict[str, np.ndarray]:
     ]
     writers = []
     for model in models:
-        writers.append(_Rows())
+        writers.append(DumpedRows())
         model.set_logger(Logger(folder=None, output_formats=[writers[-1]]))
     StackedBCQ(models).learn(N_ITERATIONS, log_interval=1)
     out = {}

@@ -13,7 +13,7 @@ from stable_baselines3 import TD3
 from stable_baselines3.common import utils as sb3_utils
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
-from stable_baselines3.common.logger import configure
+from stable_baselines3.common.logger import Logger, configure
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -23,7 +23,7 @@ from sb3_bcq.baselines.dqn_discretized.policies import QNetwork
 from sb3_bcq.baselines.paper_ddpg import LateActionCritic
 from sb3_bcq.common.buffers import DatasetError, save_npz
 from sb3_bcq.common.vae import vae_loss
-from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer, make_loss_diverge, vae_terms_by_hand
+from tests.conftest import SMALL_NET, DumpedRows, copy_rows, fill_random_buffer, make_loss_diverge, vae_terms_by_hand
 
 ALGORITHMS = [OfflineDDPG, OfflineTD3, OfflineSAC, DiscretizedDQN, BC, VAEBC]
 SB3_ALGORITHMS = [OfflineDDPG, OfflineTD3, OfflineSAC]
@@ -340,10 +340,12 @@ def test_non_finite_parameters_stop_sb3_training(pendulum_buffer, monkeypatch):
 
 def test_actor_learning_rate_of_the_papers_ddpg(pendulum_buffer):
     model = make(OfflineDDPG, pendulum_buffer, actor_learning_rate=3e-4)  # replaces the paper policy's 1e-4
+    dumps = DumpedRows()
+    model.set_logger(Logger(folder=None, output_formats=[dumps]))
     model.learn(2)
     assert model.actor.optimizer.param_groups[0]["lr"] == 3e-4
     assert model.critic.optimizer.param_groups[0]["lr"] == 1e-3
-    assert model.logger.name_to_value["train/actor_learning_rate"] == 3e-4
+    assert dumps.rows[-1]["train/actor_learning_rate"] == 3e-4
     with pytest.raises(ValueError, match="given twice"):
         make(OfflineDDPG, pendulum_buffer, actor_learning_rate=3e-4, policy_kwargs={"actor_learning_rate": 1e-4})
 

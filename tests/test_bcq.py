@@ -597,7 +597,7 @@ def test_deferred_checks_change_nothing(pendulum_buffer, tmp_path, variant):
     a, b = _params(models[0]), _params(models[1])
     assert all(th.allclose(a[k], b[k], atol=1e-6) for k in a)
     logs = [(tmp_path / name / "progress.csv").read_text().splitlines() for name in ("immediate", "deferred")]
-    assert len(logs[0]) == len(logs[1]) == 3  # header and two dumps
+    assert len(logs[0]) == len(logs[1]) == 4  # header and three dumps: steps 5 and 10, and the end of learn()
     header = logs[0][0].split(",")
     for row_a, row_b in zip(logs[0][1:], logs[1][1:], strict=True):
         for key, x, y in zip(header, row_a.split(","), row_b.split(","), strict=True):

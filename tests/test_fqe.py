@@ -11,13 +11,14 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.logger import Logger
 
 from sb3_bcq import BC, BCQ
 from sb3_bcq.datasets import make_random
 from sb3_bcq.evaluate import main as evaluate_main
 from sb3_bcq.evaluate import report
 from sb3_bcq.evaluation import FQE, EvaluatedPolicy, episode_starts
-from tests.conftest import fill_random_buffer
+from tests.conftest import DumpedRows, fill_random_buffer
 
 GAMMA = 0.9
 N_STATES = 3  # s0 -> s1 -> s2 -> terminal; observations one-hot over the 3 states and the terminal one
@@ -117,6 +118,8 @@ def test_chain_values_by_hand(sign: float) -> None:
     """
     buffer = chain_buffer(BOX)
     fqe = FQE(ConstantPolicy(sign, BOX), buffer, **FAST)
+    dumps = DumpedRows()
+    fqe.set_logger(Logger(folder=None, output_formats=[dumps]))
     fqe.learn(400)
     np.testing.assert_allclose(q_table(fqe, BOX), chain_q(sign), atol=0.05)
     estimate = fqe.estimate()
@@ -126,10 +129,9 @@ def test_chain_values_by_hand(sign: float) -> None:
     assert estimate.n_pairs == buffer.buffer_size
     # rewards ±1 with γ = 0.9: no return made of them leaves [-10, 10]
     assert estimate.value_bounds == pytest.approx((-10.0, 10.0)) and not estimate.out_of_bounds
-    logged = fqe.logger.name_to_value
-    assert logged["train/n_updates"] == 400 and {"train/critic_loss", "train/q_mean", "train/target_mean"} <= set(
-        logged
-    )
+    logged = dumps.rows[-1]  # learn() dumps its last values: 400 steps, shorter than log_interval
+    assert len(dumps.rows) == 1 and logged["train/n_updates"] == 400
+    assert {"train/critic_loss", "train/q_mean", "train/target_mean"} <= set(logged)
 
 
 def test_chain_values_discrete() -> None:

@@ -32,7 +32,8 @@ class MeanRewardPolicy(OfflinePolicy):
     def __init__(self, observation_space: Any, action_space: Any, lr_schedule: Any, **kwargs: Any) -> None:
         super().__init__(observation_space, action_space, **kwargs)
         self.features_extractor = self.make_features_extractor()
-        self.actor = nn.Sequential(nn.Linear(self.features_extractor.features_dim, int(np.prod(action_space.shape))), nn.Tanh())
+        features, actions = self.features_extractor.features_dim, int(np.prod(action_space.shape))
+        self.actor = nn.Sequential(nn.Linear(features, actions), nn.Tanh())
         self.optimizer = self._make_optimizer(self.actor, lr_schedule)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
@@ -111,7 +112,7 @@ def test_the_shared_loop_refuses_a_non_finite_loss_of_the_new_algorithm(dataset_
     before = [p.detach().clone() for p in model.policy.parameters()]
     step = model._train_step
     model._train_step = lambda data: step(data._replace(rewards=data.rewards * np.nan))  # type: ignore[method-assign]
-    with pytest.raises(FloatingPointError, match="MeanReward: regression_loss became non-finite .* gradient step 1"):
+    with pytest.raises(FloatingPointError, match=r"MeanReward: regression_loss became non-finite .* gradient step 1"):
         model.learn(3)
     assert all(th.equal(a, b) for a, b in zip(before, model.policy.parameters(), strict=True))
 

@@ -6,10 +6,11 @@ import zipfile
 
 import pytest
 import torch as th
+from stable_baselines3.common.logger import Logger
 
 from sb3_bcq import BCQ
 from sb3_bcq.bcq.stacked import StackedBCQ
-from tests.conftest import fill_random_buffer
+from tests.conftest import DumpedRows, fill_random_buffer
 
 K = 3
 N_ITERATIONS = 20
@@ -50,6 +51,10 @@ def test_stacked_models_are_the_models_trained_alone(hopper_datasets, variant, t
     for a, b in zip(alone, stacked, strict=True):
         assert all(th.equal(a.policy.state_dict()[k], v) for k, v in b.policy.state_dict().items())
     assert not th.equal(initial[0]["vae.decoder.0.weight"], initial[1]["vae.decoder.0.weight"])  # K different seeds
+    dumps = {}
+    for model in (*alone, *stacked):
+        dumps[id(model)] = DumpedRows()
+        model.set_logger(Logger(folder=None, output_formats=[dumps[id(model)]]))
     for model in alone:
         model.learn(N_ITERATIONS)
     StackedBCQ(stacked).learn(N_ITERATIONS)
@@ -76,8 +81,10 @@ def test_stacked_models_are_the_models_trained_alone(hopper_datasets, variant, t
                     tolerance = 1e-5 * max(1.0, float(expected.abs().max()))
                     assert th.allclose(value, expected, rtol=1e-3, atol=tolerance), (k, network, index, field)
         assert (b.num_timesteps, b._n_updates) == (a.num_timesteps, a._n_updates) == (N_ITERATIONS, N_ITERATIONS)
+        stacked_rows, alone_rows = dumps[id(b)].rows, dumps[id(a)].rows
+        assert len(stacked_rows) == len(alone_rows) == 1  # N_ITERATIONS < log_interval: one dump, at the end
         for key in ("train/vae_loss", "train/critic_loss", "train/actor_loss", "train/learning_rate"):
-            assert b.logger.name_to_value[key] == pytest.approx(a.logger.name_to_value[key], rel=1e-4, abs=1e-6)
+            assert stacked_rows[0][key] == pytest.approx(alone_rows[0][key], rel=1e-4, abs=1e-6)
 
         # Saved files are those of a model trained alone: the same members, the tensors of the same sizes (no
         # slice of a stacked tensor saved with its whole storage), and they load as BCQ models.

@@ -30,6 +30,7 @@ from torch.func import functional_call, stack_module_state
 
 from sb3_bcq.bcq.bcq import BCQ
 from sb3_bcq.common.optim import step_optimizers, zero_grads
+from sb3_bcq.common.threads import training_threads
 from sb3_bcq.common.utils import flush_denormal
 
 # What must be equal for K models to be one computation: the algorithm's settings that enter its losses.
@@ -282,7 +283,7 @@ class StackedBCQ:
         self._datasets = [model._training_data(model.batch_size) for model in self.models]
         self._stack()
         try:
-            with flush_denormal(self.template.flush_denormal):
+            with training_threads(self.template.num_threads), flush_denormal(self.template.flush_denormal):
                 for _ in range(total_timesteps):
                     for model in self.models:
                         model._update_learning_rate(model._optimizers)
@@ -301,6 +302,7 @@ class StackedBCQ:
             self._write_back()
             del self._params, self._buffers, self._optimizers, self._datasets
         for model in self.models:
+            model._dump_last_logs(log_interval)
             model._flush_losses()
         return self
 

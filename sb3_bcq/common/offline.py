@@ -13,7 +13,7 @@ import os
 import pathlib
 import time
 from collections import deque
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -35,10 +35,28 @@ from sb3_bcq.common.buffers import (
     n_transitions,
     read_dataset,
 )
+from sb3_bcq.common.guarded_updates import GuardedUpdates
 from sb3_bcq.common.model_files import ALGORITHM_KEY, check_model_file, qualified_name
+from sb3_bcq.common.offline_arguments import (
+    NO_COLLECTION_ARGUMENTS,
+    OFFLINE_BASE_ARGUMENTS,
+    ONLINE_ONLY_ARGUMENTS,
+    check_offline_spaces,
+    reject_online_arguments,
+)
 from sb3_bcq.common.onnx_export import export_onnx
-from sb3_bcq.common.optim import step_optimizers, zero_grads
-from sb3_bcq.common.utils import flush_denormal, require_fused
+from sb3_bcq.common.threads import training_threads
+from sb3_bcq.common.utils import flush_denormal
+
+__all__ = [
+    "NO_COLLECTION_ARGUMENTS",
+    "OFFLINE_BASE_ARGUMENTS",
+    "ONLINE_ONLY_ARGUMENTS",
+    "GradientStepProgressBar",
+    "OfflineAlgorithm",
+    "check_offline_spaces",
+    "reject_online_arguments",
+]
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflineAlgorithm")
 
@@ -62,95 +80,8 @@ def _callback_names(callback: BaseCallback) -> list[str]:
 # ``buffer_size`` rows whenever it finds no buffer, which a model loaded for acting must not pay for.
 _NO_ALLOCATION = object()
 
-# Deferred checks read the recorded losses at least this often (gradient steps), so that a run logging rarely
-# neither holds many losses on the device nor trains long past a non-finite one.
-_MAX_PENDING_STEPS = 1000
 
-
-# What an algorithm that never collects data tells an SB3 off-policy constructor (OffPolicyAlgorithm, DDPG, TD3,
-# SAC all take these): no buffer of its own (the dataset is attached instead), no warm-up, one gradient step per
-# time step.
-NO_COLLECTION_ARGUMENTS: dict[str, Any] = {"buffer_size": 1, "learning_starts": 0, "train_freq": 1, "gradient_steps": 1}
-
-# What our own algorithms add when they call OffPolicyAlgorithm directly: no state-dependent exploration, any
-# action space accepted there (checked by _init_offline with a clearer error), and one env (it is only evaluated
-# in). Passed as ``super().__init__(..., **OFFLINE_BASE_ARGUMENTS)``.
-OFFLINE_BASE_ARGUMENTS: dict[str, Any] = {
-    **NO_COLLECTION_ARGUMENTS,
-    "sde_support": False,
-    "supported_action_spaces": None,
-    "support_multi_env": False,
-}
-
-# SB3's constructor arguments that only mean something when the algorithm collects its own data, and why. No
-# offline algorithm takes them: passing one is refused by name (OfflineAlgorithm.__new__), and the zoo refuses
-# them as config keys.
-ONLINE_ONLY_ARGUMENTS: dict[str, str] = {
-    "buffer_size": "the dataset is the buffer",
-    "learning_starts": "only an online algorithm waits before learning",
-    "train_freq": "every time step is a gradient step",
-    "gradient_steps": "every time step is one gradient step",
-    "action_noise": "offline training never explores",
-    "replay_buffer_class": "the dataset is the buffer: pass it as replay_buffer=",
-    "replay_buffer_kwargs": "the dataset is the buffer: pass it as replay_buffer=",
-    "optimize_memory_usage": "the dataset is the buffer, stored as it was given",
-    "n_steps": "n-step returns are not computed from a dataset",
-    "use_sde": "offline training never explores",
-    "sde_sample_freq": "offline training never explores",
-    "use_sde_at_warmup": "offline training never explores",
-    "exploration_fraction": "offline training never explores",
-    "exploration_initial_eps": "offline training never explores",
-    "exploration_final_eps": "offline training never explores",
-}
-
-
-def reject_online_arguments(algorithm: str, names: Iterable[str]) -> None:
-    """
-    Raise for arguments that only mean something when the algorithm collects its own data.
-
-    :param algorithm: the algorithm's name, for the error
-    :param names: the arguments given; those of :data:`ONLINE_ONLY_ARGUMENTS` are an error
-    """
-    given = sorted(set(names) & ONLINE_ONLY_ARGUMENTS.keys())
-    if given:
-        reasons = "; ".join(f"{name}: {ONLINE_ONLY_ARGUMENTS[name]}" for name in given)
-        raise ValueError(
-            f"{', '.join(given)} mean nothing offline ({reasons}): {algorithm} trains from a fixed dataset and never "
-            "steps the env (one time step is one gradient step); remove them"
-        )
-
-
-# --- Construction shared by every offline algorithm (BCQ and the baselines) ----------------------------------------
-
-
-# What each kind of action space is called in errors.
-_ACTION_SPACE_NAMES = {spaces.Box: "continuous (Box)", spaces.Discrete: "discrete (Discrete)"}
-
-
-def check_offline_spaces(
-    observation_space: spaces.Space,
-    action_space: spaces.Space,
-    algorithm: str,
-    action_space_class: type[spaces.Space] = spaces.Box,
-) -> None:
-    """
-    Raise unless the spaces are the ones the offline algorithm trains on: its kind of action space (a continuous
-    Box, whose actions the datasets store scaled to [-1, 1], or a Discrete one, whose actions they store as
-    indices) and a Box observation space, which datasets store as arrays.
-
-    :param observation_space: the model's observation space
-    :param action_space: the model's action space
-    :param algorithm: the algorithm's name, for the error
-    :param action_space_class: the kind of action space the algorithm needs (``spaces.Box`` or ``spaces.Discrete``)
-    """
-    if not isinstance(action_space, action_space_class):
-        kind = _ACTION_SPACE_NAMES.get(action_space_class, action_space_class.__name__)
-        raise ValueError(f"{algorithm} needs a {kind} action space, got {action_space}")
-    if not isinstance(observation_space, spaces.Box):
-        raise ValueError(f"{algorithm}'s MlpPolicy needs a Box observation space, got {observation_space}")
-
-
-class OfflineAlgorithm:
+class OfflineAlgorithm(GuardedUpdates):
     """
     Offline training for an SB3 off-policy algorithm: a fixed dataset, a gradient-step loop, no env interaction.
 
@@ -183,6 +114,8 @@ class OfflineAlgorithm:
     # Subnormal floats are flushed to zero on the CPU while learn() runs (see sb3_bcq.common.utils.flush_denormal),
     # and the mode found before is restored after; set False on a model to train with the CPU's mode as it is.
     flush_denormal: bool = True
+    # torch threads while learn() runs (None: chosen when it starts, one per idle core; sb3_bcq.common.threads).
+    num_threads: int | None = None
     # predict()'s `deterministic` flag that acts as the paper does (sb3_bcq.common.evaluation.paper_deterministic):
     # False for the algorithms that sample their actions (BCQ's Eq. 9, VAE-BC).
     paper_deterministic: ClassVar[bool] = True
@@ -195,11 +128,6 @@ class OfflineAlgorithm:
     _checked_version: tuple[int, bool] | None = None
     # The names of the losses _train_step returns, in order (read from its first call).
     _loss_names: list[str]
-    # Deferred non-finite checks (see _use_deferred_checks): the device flag and the losses not yet read.
-    _guard: th.Tensor | None = None
-    _pending_losses: list[tuple[list[str], th.Tensor]]
-    _pending_steps: int = 0
-    _deferred_optimizers: tuple[th.optim.Optimizer, ...] | list[th.optim.Optimizer] = ()
 
     def __new__(cls, *args: Any, **kwargs: Any) -> Any:
         # Here, once for every offline algorithm, rather than as parameters accepted only to be refused.
@@ -404,129 +332,11 @@ class OfflineAlgorithm:
         if losses:
             self._record_loss_rows(self._loss_names, th.stack(losses, dim=1))
 
-    def _optimize(self, name: str, optimizer: th.optim.Optimizer, loss: th.Tensor) -> None:
-        """
-        One gradient step on ``loss``, refused when the loss is not finite, so that the parameters stay as they
-        were (the last finite model) and the error names the loss and the gradient step.
-
-        With deferred checks (:meth:`_use_deferred_checks`) the refusal happens on the device instead: a non-finite
-        loss trips a flag that the fused optimizers read as ``found_inf`` (as they do for a gradient scaler), so this
-        and every later step skip their update without the host waiting for the device; the error is raised when
-        the recorded losses are next read (:meth:`_flush_losses`).
-
-        :param name: the loss's name in errors (its logger key)
-        :param optimizer: the optimizer of the parameters the loss trains
-        :param loss: a 0-d tensor
-        """
-        self._optimize_jointly([(name, optimizer, loss)])
-
-    def _optimize_jointly(self, updates: Sequence[tuple[str, th.optim.Optimizer, th.Tensor]]) -> None:
-        """
-        :meth:`_optimize` on each ``(name, optimizer, loss)`` in turn, with one backward pass and one optimizer call
-        for all of them: the same updates with less per-call overhead. Only for losses that train disjoint
-        parameters and that were all computed before any of their updates, with no loss reading parameters that an
-        earlier update of the list changes. A non-finite loss is refused as :meth:`_optimize` would refuse it: the
-        updates before it in the list are applied, it and the ones after it are not.
-
-        :param updates: (name in errors, optimizer of the parameters the loss trains, 0-d loss), in the order of
-            the updates they stand for
-        """
-        if self._guard is None:
-            for i, (name, _, loss) in enumerate(updates):
-                if not th.isfinite(loss):
-                    self._optimize_jointly(updates[:i])  # what one _optimize after another would have applied
-                    raise FloatingPointError(
-                        f"{type(self).__name__}: {name} became non-finite ({loss.item()}) at gradient step "
-                        f"{self._n_updates + 1}; training stopped before applying it. Lower the learning rate or check "
-                        "the dataset's scale."
-                    )
-        if not updates:
-            return
-        optimizers = [optimizer for _, optimizer, _ in updates]
-        zero_grads(optimizers)
-        th.autograd.backward([loss for _, _, loss in updates])
-        if self._guard is None:
-            step_optimizers(optimizers)
-            return
-        for _, optimizer, loss in updates:
-            # Sticky: once one loss of a chunk is non-finite, nothing after it is applied, so the model stays at
-            # the state the immediate check would have stopped at.
-            th.maximum(self._guard, (~th.isfinite(loss)).to(self._guard.dtype), out=self._guard)
-            optimizer.found_inf = self._guard  # type: ignore[attr-defined]
-            optimizer.step()
-
-    def _polyak(self, params: Iterable[th.Tensor], targets: Iterable[th.Tensor], tau: float) -> None:
-        """
-        The soft target update θ' ← τ θ + (1 - τ) θ' (SB3's ``polyak_update``, as one in-place lerp over all the
-        tensors: θ' + τ (θ - θ')), held still while the deferred non-finite flag is tripped, since the networks it
-        follows are then held still too.
-
-        :param params: the trained parameters
-        :param targets: their target copies
-        :param tau: the update rate τ
-        """
-        with th.no_grad():
-            if self._guard is None:
-                th._foreach_lerp_(list(targets), list(params), tau)
-                return
-            weight = tau * (1.0 - self._guard)
-            for param, target in zip(params, targets, strict=True):
-                target.lerp_(param, weight)
-
-    def _use_deferred_checks(self, optimizers: list[th.optim.Optimizer] | None) -> None:
-        """
-        Check losses for finiteness on the device, and read them on the host only when the logger dumps or
-        ``learn()`` ends, rather than once per loss and per ``train()`` call: on a GPU every host read waits for
-        the device. Needs fused optimizers (the ones that honour ``found_inf``); the model stays the same as with
-        immediate checks, which is what a CPU run uses by default.
-
-        :param optimizers: every optimizer that ``_optimize`` steps (deferred checks), or None (immediate checks)
-        """
-        self._flush_losses()
-        self._guard = None
-        for optimizer in self._deferred_optimizers:
-            optimizer.__dict__.pop("found_inf", None)
-        self._deferred_optimizers = list(optimizers or [])
-        if optimizers is None:
-            return
-        require_fused(optimizers, "deferred non-finite checks")
-        self._guard = th.zeros((), device=self.device)
-
-    def _record_loss_rows(self, names: list[str], values: th.Tensor) -> None:
-        """
-        Log the means of a ``train()`` call's losses under ``train/<name>`` once they are checked for finiteness; a
-        non-finite value stops training with an error naming the loss and the step. With immediate checks that is
-        one host transfer per call; deferred checks keep them on the device until :meth:`_flush_losses`.
-
-        :param names: the losses' names
-        :param values: (len(names), gradient steps of this call)
-        """
-        self._pending_losses.append((names, values.detach()))
-        self._pending_steps += values.shape[1]
-        if self._guard is None or self._pending_steps >= _MAX_PENDING_STEPS:
-            self._flush_losses()
-
-    def _flush_losses(self) -> None:
-        """Read the recorded losses on the host: raise for the first non-finite one, log the means of the rest."""
-        pending, self._pending_losses, self._pending_steps = self._pending_losses, [], 0
-        if not pending:
-            return
-        names = pending[0][0]
-        values = th.cat([values for _, values in pending], dim=1).cpu().numpy()
-        finite = np.isfinite(values)
-        if not finite.all():
-            if self._guard is not None:
-                self._guard.zero_()  # a later learn() starts again from the last finite model
-            bad = np.argwhere(~finite)  # (loss, step) pairs, loss-major: the earliest step, first loss of that step
-            row, col = bad[np.argmin(bad[:, 1])]
-            step = self._n_updates - values.shape[1] + int(col) + 1
-            raise FloatingPointError(
-                f"{type(self).__name__}: {names[row]} became non-finite ({values[row, col]}) at gradient step {step}; "
-                "training stopped. Lower the learning rate or check the dataset's scale."
-            )
-        for name, row_values in zip(names, values, strict=True):
-            self.logger.record_mean(f"train/{name}", float(row_values.mean()))  # type: ignore[attr-defined]
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")  # type: ignore[attr-defined]
+    def _dump_last_logs(self, log_interval: int) -> None:
+        """At the end of ``learn()``: dump the steps since the last dump, so that a run shorter than
+        ``log_interval`` (or not a multiple of it) is logged too."""
+        if log_interval > 0 and self.num_timesteps % log_interval and self.num_timesteps > self._num_timesteps_at_start:
+            self.dump_logs()
 
     def dump_logs(self) -> None:
         self._flush_losses()
@@ -621,7 +431,8 @@ class OfflineAlgorithm:
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
-        with flush_denormal(self.flush_denormal):
+        # Threads first: the flush is set on each thread of the pool, which must be its final size by then.
+        with training_threads(self.num_threads), flush_denormal(self.flush_denormal):
             callback.on_training_start(locals(), globals())
             while self.num_timesteps < total_timesteps:
                 self.train(gradient_steps=1, batch_size=self.batch_size)  # type: ignore[attr-defined]
@@ -632,12 +443,7 @@ class OfflineAlgorithm:
                     break
                 if log_interval > 0 and self.num_timesteps % log_interval == 0:
                     self.dump_logs()
-            if (
-                log_interval > 0
-                and self.num_timesteps % log_interval
-                and self.num_timesteps > self._num_timesteps_at_start
-            ):
-                self.dump_logs()  # the steps since the last dump: a run shorter than log_interval is logged too
+            self._dump_last_logs(log_interval)
             self._flush_losses()
             callback.on_training_end()
         return self

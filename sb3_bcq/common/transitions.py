@@ -8,6 +8,7 @@ not Boxes, actions outside the action space.
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -112,7 +113,7 @@ def transitions_buffer(
     :param terminals: (n,) 0/1, the episode ended in a terminal state
     :param timeouts: (n,) 0/1, the episode was cut by a time limit (None: never)
     :param observation_space: a Box (None: the data's per-dimension bounds, over s and s')
-    :param action_space: a Box (None: the data's per-dimension bounds)
+    :param action_space: a Box (None: the data's per-dimension bounds, with a warning that prints them)
     :param source: names the data in errors (a file, a Minari id)
     :return: the buffer (full, one env column, on the CPU)
     :raises DatasetError: mismatched lengths or shapes, no transitions, non-finite values, flags that are not 0/1,
@@ -149,6 +150,14 @@ def transitions_buffer(
         observation_space = infer_box(np.concatenate([obs, next_obs]))
     if action_space is None:
         action_space = infer_box(acts, np.float32)
+        warnings.warn(
+            f"{source}: no action bounds given, so the data's own are used: low={action_space.low.tolist()}, "
+            f"high={action_space.high.tolist()}. The actions are stored scaled to [-1, 1] from these, and a model "
+            "of an env with other bounds refuses the dataset: give the action space (from_arrays: action_space= or "
+            "a registered env_id=; import-npz: action_low/action_high arrays or --env) when the bounds are known",
+            UserWarning,
+            stacklevel=3,
+        )
     _check_spaces(observation_space, action_space, source)
     if tuple(obs.shape[1:]) != tuple(observation_space.shape):
         raise DatasetError(

@@ -1,0 +1,83 @@
+"""The thread count of a training run (sb3_bcq.common.threads): chosen counts win, otherwise one per idle core."""
+
+from __future__ import annotations
+
+import pytest
+import torch as th
+
+from sb3_bcq import BC
+from sb3_bcq.common import threads
+from tests.conftest import SMALL_NET
+
+
+@pytest.fixture
+def start_up(monkeypatch: pytest.MonkeyPatch) -> None:
+    """torch's count as at start-up, nobody's choice, and no variable set."""
+    monkeypatch.delenv(threads.THREADS_VARIABLE, raising=False)
+    monkeypatch.setattr(threads, "_START_UP_THREADS", th.get_num_threads())
+
+
+def ticks(idle_share: dict[int, float], total: int = 1000) -> dict[int, tuple[int, int]]:
+    return {core: (int(share * total), total) for core, share in idle_share.items()}
+
+
+@pytest.mark.parametrize(
+    ("shares", "expected"),
+    [({0: 0.95, 1: 0.9}, 2), ({0: 0.95, 1: 0.02}, 1), ({0: 0.1, 1: 0.2}, 0), ({0: 0.5, 1: 0.49}, 1)],
+)
+def test_idle_cores_counts_the_cores_mostly_idle_over_the_window(monkeypatch, shares, expected):
+    readings = iter([ticks({0: 0, 1: 0}, total=0), ticks(shares)])
+    monkeypatch.setattr(threads, "_cpu_times", lambda: next(readings))
+    monkeypatch.setattr(threads.os, "sched_getaffinity", lambda pid: {0, 1})
+    assert threads.idle_cores(window_s=0) == expected
+
+
+def test_idle_cores_reads_only_the_cores_this_process_may_use(monkeypatch):
+    readings = iter([ticks({0: 0, 1: 0, 2: 0}, total=0), ticks({0: 1.0, 1: 1.0, 2: 1.0})])
+    monkeypatch.setattr(threads, "_cpu_times", lambda: next(readings))
+    monkeypatch.setattr(threads.os, "sched_getaffinity", lambda pid: {1})
+    assert threads.idle_cores(window_s=0) == 1
+
+
+def test_idle_cores_on_a_real_machine_is_within_its_cores():
+    idle = threads.idle_cores(window_s=0.05)
+    assert idle is None or 0 <= idle <= threads.available_cores()
+
+
+def test_one_thread_per_idle_core_at_least_one(monkeypatch, start_up):
+    monkeypatch.setattr(threads, "available_cores", lambda: 4)
+    for idle, expected in [(3, 3), (0, 1), (9, 4)]:
+        monkeypatch.setattr(threads, "idle_cores", lambda idle=idle: idle)
+        assert threads.choose_threads() == expected
+    monkeypatch.setattr(threads, "idle_cores", lambda: None)
+    assert threads.choose_threads() == th.get_num_threads()
+
+
+def test_chosen_counts_win_in_order(monkeypatch, start_up):
+    monkeypatch.setattr(threads, "idle_cores", lambda: 1)
+    monkeypatch.setenv(threads.THREADS_VARIABLE, "3")
+    assert threads.choose_threads(2) == 2
+    assert threads.choose_threads() == 3
+    monkeypatch.setenv(threads.THREADS_VARIABLE, "two")
+    with pytest.raises(ValueError, match="SB3_BCQ_THREADS='two': expected a whole number"):
+        threads.choose_threads()
+    with pytest.raises(ValueError, match="at least 1"):
+        threads.choose_threads(0)
+    monkeypatch.delenv(threads.THREADS_VARIABLE)
+    monkeypatch.setattr(threads, "_START_UP_THREADS", th.get_num_threads() + 1)  # someone set torch's count
+    assert threads.choose_threads() == th.get_num_threads()
+
+
+def test_learn_trains_on_the_chosen_count_and_restores_torchs(monkeypatch, pendulum_buffer, start_up):
+    monkeypatch.setattr(threads, "idle_cores", lambda: 2)
+    monkeypatch.setattr(threads, "available_cores", lambda: 2)
+    seen = []
+    model = BC("MlpPolicy", None, replay_buffer=pendulum_buffer, batch_size=16, policy_kwargs=SMALL_NET)
+    step = model._train_step
+    model._train_step = lambda data: seen.append(th.get_num_threads()) or step(data)  # type: ignore[method-assign]
+    before = th.get_num_threads()
+    model.learn(2)
+    assert seen == [2, 2] and th.get_num_threads() == before
+    model.num_threads = 1
+    model.learn(1)
+    assert seen[-1] == 1 and th.get_num_threads() == before
