@@ -41,7 +41,8 @@ from sb3_bcq.common.buffers import DatasetError
 from sb3_bcq.common.evaluation import PAPER_EVAL_EPISODES, PAPER_EVAL_FREQ
 from sb3_bcq.common.files import OutputBusyError
 from sb3_bcq.datasets.arrays import import_npz
-from sb3_bcq.datasets.behavioral import BEHAVIORAL_ALGOS
+from sb3_bcq.datasets.behavioral import BEHAVIORAL_ALGOS, PAPER_EXPLORATION_STD
+from sb3_bcq.datasets.behavioral_run import DEFAULT_CHECKPOINT_FREQ
 from sb3_bcq.datasets.collected import (
     PAPER_NOISY_RANDOM_PROB,
     PAPER_NOISY_SIZE,
@@ -53,17 +54,12 @@ from sb3_bcq.datasets.collected import (
 )
 from sb3_bcq.datasets.concurrent import OfflineLearner, run_concurrent
 from sb3_bcq.datasets.discrete import PAPER_LOW_NOISE_PROB, PAPER_RANDOM_ACTION_PROB, PAPER_SIZE, make_discrete
+from sb3_bcq.datasets.experts import train_experts
 from sb3_bcq.datasets.fixed import PAPER_FIXED_STD, make_fixed
 from sb3_bcq.datasets.imported import add_reference_scores
 from sb3_bcq.datasets.io import convert, load_provenance, verify_dataset
 from sb3_bcq.datasets.minari import export_minari
-from sb3_bcq.datasets.training import (
-    DEFAULT_CHECKPOINT_FREQ,
-    DEFAULT_EVAL_FREQ,
-    PAPER_EXPLORATION_STD,
-    train_behavioral,
-    train_experts,
-)
+from sb3_bcq.datasets.training import DEFAULT_EVAL_FREQ, train_behavioral
 
 PICKLE_WARNING = (
     "Loading a .pkl executes code: only convert or load pickles you made or trust; the .npz twin is read without "
@@ -79,8 +75,8 @@ _std = command_line(standard_deviation, number)
 _net_arch = command_line(layer_sizes, comma_separated_whole_numbers)
 
 
-def _learners(text: str) -> list[str]:
-    """Learner names, each an offline algorithm of sb3_bcq.algorithms, resolved here once."""
+def _learner_names(text: str) -> list[str]:
+    """``--learners``: learner names, each an offline algorithm of sb3_bcq.algorithms, resolved here once."""
     names = [part.strip() for part in text.split(",") if part.strip()]
     if not names:
         raise argparse.ArgumentTypeError("expected a comma-separated list of learners, e.g. bcq")
@@ -327,7 +323,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_training(concurrent, PAPER_EXPLORATION_STD, "Batch 2")
     concurrent.add_argument(
         "--learners",
-        type=_learners,
+        type=_learner_names,
+        dest="learner_names",
+        metavar="LEARNERS",
         default=["bcq"],
         help="comma-separated offline learners, among: "
         + ", ".join(sorted(offline_algorithms()))
@@ -396,7 +394,8 @@ def _add_exchange_commands(commands: Any) -> None:
         description="Read a .npz of named arrays (observations, actions in the env's units, rewards, "
         "next_observations, terminals; optional timeouts, action_low/action_high, observation_low/observation_high, "
         "and further per-transition arrays such as qpos/qvel) without unpickling anything, check it, and write a "
-        "dataset folder. Without the bounds, the spaces are the data's own bounds. BCQ('MlpPolicy', None, "
+        "dataset folder. Without the action bounds, the actions are scaled from those of --env's env, else from the "
+        "data's own bounds (with a warning). BCQ('MlpPolicy', None, "
         "replay_buffer=DIR) trains from it with no simulator.",
     )
     imported.add_argument("file", help="the .npz of named arrays")
@@ -558,15 +557,15 @@ def run(args: argparse.Namespace) -> str:
         return f"wrote {path}: {_summary(provenance)}"
     if command == "concurrent":
         training_kwargs = _training_kwargs(args)
-        learners = {
+        factories = {
             name: OfflineLearner(offline_algorithms()[name], args.env, seed=args.seed, device=args.device)
-            for name in args.learners
+            for name in args.learner_names
         }
         outcome = run_concurrent(
             args.env,
             args.steps,
             args.out,
-            learners=learners,
+            learners=factories,
             seed=args.seed,
             eval_freq=args.eval_freq,
             n_eval_episodes=args.n_eval_episodes,

@@ -7,7 +7,8 @@ from it with the spaces the folder records.
 The file holds one row per transition of ``observations``, ``actions`` (in the env's units), ``rewards``,
 ``next_observations`` (the real last observation at an episode's end) and ``terminals``, and optionally
 ``timeouts`` (time-limit ends, which are not terminal), the bounds of the spaces (``action_low``, ``action_high``,
-``observation_low``, ``observation_high``; without them the data's own bounds are used) and further per-transition
+``observation_low``, ``observation_high``; without the action bounds, those of ``--env``'s env, else the data's own
+with a warning) and further per-transition
 arrays kept as the dataset's extras (``qpos`` and ``qvel``, the simulator state before each action, make true
 values possible).
 """
@@ -19,6 +20,7 @@ import pathlib
 import zipfile
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
@@ -58,15 +60,19 @@ def from_arrays(
     :param terminals: (n,) 0/1: the episode ended in a terminal state
     :param timeouts: (n,) 0/1: the episode was cut by a time limit, not terminal (None: none was)
     :param observation_space: a Box (None: the data's per-dimension bounds)
-    :param action_space: a Box (None: the data's per-dimension bounds, so that the extreme actions map to ±1)
-    :param env_id: the gymnasium id the data was recorded in, if any (recorded in the provenance and checked by
-        the zoo's ``--env``)
+    :param action_space: a Box, the bounds the actions are scaled to [-1, 1] from (None: the action space of
+        ``env_id``'s env when it names a registered env, else the data's per-dimension bounds, with a warning that
+        prints them: a model of an env whose bounds differ refuses the dataset)
+    :param env_id: the gymnasium id the data was recorded in, if any (recorded in the provenance and checked
+        against the env of every model that trains on it)
     :param ref_min_score: a random policy's average return, for normalised scores (with ``ref_max_score``)
     :param ref_max_score: an expert's average return
     :param extras: further per-transition arrays (``qpos``, ``qvel``: the simulator state before each action)
     :param source: names the data in errors and in the provenance
     :return: the dataset (provenance ``kind: arrays``)
     """
+    if action_space is None:
+        action_space = _env_action_space(env_id, source)
     buffer = transitions_buffer(
         observations,
         actions,
@@ -87,6 +93,16 @@ def from_arrays(
             )
     scores = given_reference_scores(ref_min_score, ref_max_score, "given by the user")
     return imported_dataset(buffer, "arrays", source, env_id, extras, scores)
+
+
+def _env_action_space(env_id: str | None, source: str) -> spaces.Box | None:
+    """The action space of ``env_id``'s env, or None when no id is given or it names no registered env."""
+    if env_id is None or env_id not in gym.registry:
+        return None
+    space = gym.make(env_id).action_space
+    if not isinstance(space, spaces.Box):
+        raise DatasetError(f"{source}: {env_id}'s action space {space} is not a Box")
+    return space
 
 
 def _box(data: Any, prefix: str, where: str) -> spaces.Box | None:
