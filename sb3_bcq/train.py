@@ -41,6 +41,7 @@ from stable_baselines3.common.callbacks import EvalCallback
 
 from sb3_bcq.common.buffers import MINARI_PREFIX
 from sb3_bcq.common.evaluation import NormalizedReturnCallback
+from sb3_bcq.common.threads import training_threads
 from sb3_bcq.common.utils import flush_denormal
 from sb3_bcq.datasets.imported import reference_scores
 from sb3_bcq.zoo import (
@@ -223,12 +224,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     zoo_argv = ["--eval-freq", str(PAPER_EVAL_FREQ), "--eval-episodes", str(PAPER_EVAL_EPISODES), *rest]
     zoo_argv += ["--algo", known.algo, *(["-conf", config] if config else [])]
     manager = functools.partial(ZooExperimentManager, dataset=known.dataset)
-    # The online algorithms (the behavioural DDPG) train through SB3's own learn(): flush subnormals for the run,
-    # as the offline algorithms' learn() does for itself.
+    # The online algorithms (the behavioural DDPG) train through SB3's own learn(): choose the threads and flush
+    # subnormals for the run, as the offline algorithms' learn() does for itself.
     with (
         replaced(rl_zoo3.train, "ExperimentManager", manager),
         replaced(rl_zoo3.train, "StoreDict", SafeStoreDict),
         replaced(sys, "argv", [prog, *zoo_argv]),
+        training_threads(),
         flush_denormal(),
     ):
         try:

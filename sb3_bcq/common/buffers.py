@@ -78,11 +78,17 @@ def recorded_env_id(source: DatasetSource) -> str | None:
         return minari_source_env_id(source)
     path = pathlib.Path(source)
     record = (path if path.is_dir() else path.parent) / PROVENANCE_NAME
-    try:
-        env_id = json.loads(record.read_text()).get("env_id")
-    except (OSError, ValueError, AttributeError):
+    if not record.is_file():
         return None
-    return env_id if isinstance(env_id, str) else None
+    # A damaged record is an error, not a missing one: the env check it feeds would pass silently.
+    try:
+        provenance = json.loads(record.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        raise DatasetError(f"{str(record)!r} is damaged: not JSON ({error})") from None
+    env_id = provenance.get("env_id") if isinstance(provenance, dict) else None
+    if not isinstance(provenance, dict) or (env_id is not None and not isinstance(env_id, str)):
+        raise DatasetError(f"{str(record)!r} is damaged: not a JSON mapping with a string env_id")
+    return env_id
 
 
 def load_buffer(source: DatasetSource) -> ReplayBuffer:

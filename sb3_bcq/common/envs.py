@@ -2,11 +2,31 @@
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
+
+
+class MuJoCoWarning(UserWarning):
+    """A warning of the MuJoCo simulator (an unstable simulation, a deprecated model attribute)."""
+
+
+def _forward_mujoco_warnings() -> None:
+    # MuJoCo writes its warnings to MUJOCO_LOG.TXT in the working directory unless a handler is set: the package
+    # says each one once, as a Python warning, and leaves a handler that someone else set alone.
+    try:
+        import mujoco
+    except ImportError:
+        return
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(lambda message: warnings.warn(message.strip(), MuJoCoWarning, stacklevel=2))
+
+
+_forward_mujoco_warnings()
 
 
 def make_eval_env(env_id: str) -> DummyVecEnv:

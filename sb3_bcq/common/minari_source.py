@@ -78,13 +78,11 @@ def open_minari(name: str, download: bool = False) -> Any:
     name = minari_name(name)
     folder = minari_folder(name)
     if folder is not None:
-        return minari.MinariDataset(folder)
+        return _opened(lambda: minari.MinariDataset(folder), name)
     try:
-        return minari.load_dataset(name, download=download)
+        return _opened(lambda: minari.load_dataset(name, download=download), name)
     except FileNotFoundError:
         pass
-    except ValueError as error:
-        raise DatasetError(f"{name!r} is neither a Minari dataset folder nor a Minari id ({error})") from None
     from minari.storage import get_dataset_path
 
     try:
@@ -98,6 +96,20 @@ def open_minari(name: str, download: bool = False) -> Any:
         f"read another){hint}. Download it with `minari download {name}` or load_minari({name!r}, download=True) "
         "(downloads need network access)"
     ) from None
+
+
+def _opened(open_dataset: Any, name: str) -> Any:
+    """``open_dataset()``, with what Minari and h5py raise on a damaged or foreign dataset as a DatasetError."""
+    try:
+        return open_dataset()
+    except FileNotFoundError:
+        raise
+    except ValueError as error:
+        raise DatasetError(f"{name!r} is neither a Minari dataset folder nor a Minari id ({error})") from None
+    except (OSError, KeyError, TypeError, IndexError, RuntimeError) as error:
+        raise DatasetError(
+            f"Minari dataset {name!r} is damaged or unreadable ({type(error).__name__}: {error})"
+        ) from None
 
 
 def _flatten(infos: dict[str, Any], prefix: str = "") -> dict[str, np.ndarray]:
@@ -158,6 +170,16 @@ def read_minari(name: str, download: bool = False) -> MinariTransitions:
     """
     dataset = open_minari(name, download)
     source = f"Minari dataset {minari_name(name)!r}"
+    try:
+        return _read_transitions(dataset, source)
+    except (DatasetError, FileNotFoundError):
+        raise
+    except (OSError, KeyError, ValueError, TypeError, IndexError, RuntimeError) as error:
+        # h5py and Minari raise these on a damaged file: truncated, overwritten, or missing a group.
+        raise DatasetError(f"{source} is damaged or unreadable ({type(error).__name__}: {error})") from None
+
+
+def _read_transitions(dataset: Any, source: str) -> MinariTransitions:
     fields: dict[str, list[np.ndarray]] = {key: [] for key in ("obs", "next", "act", "rew", "term", "trunc")}
     infos: dict[str, list[np.ndarray]] | None = None
     dropped: dict[str, str] = {}

@@ -20,7 +20,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common import utils
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.type_aliases import MaybeCallback
 
@@ -45,6 +45,7 @@ from sb3_bcq.common.offline_arguments import (
     reject_online_arguments,
 )
 from sb3_bcq.common.onnx_export import export_onnx
+from sb3_bcq.common.progress import GradientStepProgressBar
 from sb3_bcq.common.threads import training_threads
 from sb3_bcq.common.utils import flush_denormal
 
@@ -59,14 +60,6 @@ __all__ = [
 ]
 
 SelfOffline = TypeVar("SelfOffline", bound="OfflineAlgorithm")
-
-
-class GradientStepProgressBar(ProgressBarCallback):
-    """SB3's progress bar (tqdm and rich), advanced by one per gradient step, with or without an env."""
-
-    def _on_step(self) -> bool:
-        self.pbar.update(1)
-        return True
 
 
 def _callback_names(callback: BaseCallback) -> list[str]:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import sys
 from collections.abc import Sequence
@@ -40,6 +41,7 @@ from sb3_bcq.common.arguments import (
 from sb3_bcq.common.buffers import DatasetError
 from sb3_bcq.common.evaluation import PAPER_EVAL_EPISODES, PAPER_EVAL_FREQ
 from sb3_bcq.common.files import OutputBusyError
+from sb3_bcq.common.threads import THREADS_VARIABLE
 from sb3_bcq.datasets.arrays import import_npz
 from sb3_bcq.datasets.behavioral import BEHAVIORAL_ALGOS, PAPER_EXPLORATION_STD
 from sb3_bcq.datasets.behavioral_run import DEFAULT_CHECKPOINT_FREQ
@@ -103,7 +105,7 @@ def _add_common(parser: argparse.ArgumentParser, seed_help: str) -> None:
         "--num-threads",
         type=_count,
         default=None,
-        help="torch CPU threads (default: torch's choice; 1 is often fastest for these small networks)",
+        help="torch CPU threads (default: one per core found idle when training starts, sb3_bcq.common.threads)",
     )
 
 
@@ -456,11 +458,15 @@ def _training_kwargs(args: argparse.Namespace) -> dict[str, Any]:
 
 def _summary(provenance: dict[str, Any]) -> str:
     episodes = provenance.get("episodes", {})
-    mean, std = episodes.get("mean_return"), episodes.get("std_return")
-    returns = "no complete episode" if mean is None else f"return {mean:.1f} ± {std:.1f}"
+    count, mean, std = episodes.get("count", 0), episodes.get("mean_return"), episodes.get("std_return")
+    returns = (
+        "no complete episode"
+        if not count or mean is None
+        else f"{count} complete episodes, return {mean:.1f} ± {std:.1f}"
+    )
     return (
         f"{provenance.get('kind')} dataset of {provenance.get('size')} transitions on {provenance.get('env_id')}: "
-        f"{episodes.get('count', 0)} complete episodes, {returns}"
+        f"{returns}"
     )
 
 
@@ -473,6 +479,7 @@ def run(args: argparse.Namespace) -> str:
     """
     command = args.command
     if getattr(args, "num_threads", None):
+        os.environ[THREADS_VARIABLE] = str(args.num_threads)  # every training run of the command keeps it
         th.set_num_threads(args.num_threads)
     if command == "behavioral":
         keep = args.n_seeds if args.keep is None else args.keep

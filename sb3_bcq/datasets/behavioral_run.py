@@ -24,6 +24,8 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from sb3_bcq.common.arguments import non_negative_int
 from sb3_bcq.common.files import building, jsonable, recover, remove_temporaries, savez, write_json
 from sb3_bcq.common.model_files import check_model_file
+from sb3_bcq.common.progress import ProgressBar
+from sb3_bcq.common.threads import training_threads
 from sb3_bcq.common.utils import flush_denormal
 from sb3_bcq.datasets.behavioral import (
     BehavioralSettings,
@@ -133,6 +135,19 @@ class _BehavioralCallback(BaseCallback):
         if (buffer.pos > 0 or buffer.full) and bool(np.all(buffer.dones[last] > 0.5)):
             run.save_checkpoint()
             self.last_checkpoint = steps
+
+
+class _StepsBar(ProgressBar):
+    """The progress bar of a behavioural run: the step that :class:`_BehavioralCallback` refuses is not counted."""
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.steps = steps
+
+    def _on_step(self) -> bool:
+        if self.model.num_timesteps <= self.steps:
+            self.pbar.update(self.training_env.num_envs)
+        return True
 
 
 class BehavioralRun:
@@ -257,13 +272,13 @@ class BehavioralRun:
         remaining = self.steps - self.model.num_timesteps
         if remaining > 0:
             # SB3's own learn(): the critic's L2 weight drives weights into subnormal floats, so flush them here
-            # (the concurrent learners train inside this call too).
-            with flush_denormal():
+            # (the concurrent learners train inside this call too), on the threads the idle cores allow.
+            with training_threads(), flush_denormal():
+                bar = [_StepsBar(self.steps)] if progress_bar else []
                 self.model.learn(
                     remaining,
-                    callback=[_BehavioralCallback(self), *callbacks],
+                    callback=[_BehavioralCallback(self), *callbacks, *bar],
                     reset_num_timesteps=not self.resumed_at,
-                    progress_bar=progress_bar,
                 )
             # The refused step past ``steps`` was counted by SB3 but never stored.
             self.model.num_timesteps = min(self.model.num_timesteps, self.steps)

@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
-from tqdm.auto import tqdm
 
 from sb3_bcq.common.arguments import positive_int, probability, random_seed, standard_deviation
 from sb3_bcq.common.envs import unscale_action
 from sb3_bcq.common.files import claimed_output
+from sb3_bcq.common.progress import progress
 from sb3_bcq.datasets.behavioral import NOISE_STREAM, check_env
 from sb3_bcq.datasets.experts import load_expert
 from sb3_bcq.datasets.io import MODEL_NAME, PROVENANCE_NAME, DatasetResult, file_sha256, write_dataset
@@ -61,7 +61,7 @@ def _collect(
     random_action = np.zeros(size, dtype=bool)
     obs, _ = env.reset(seed=seed)
     env.action_space.seed(seed)
-    for step in tqdm(range(size), desc=description, disable=not progress_bar, unit="step"):
+    for step in progress(range(size), desc=description, disable=not progress_bar, unit="step"):
         if states is not None:
             states.record(step, 0, capture(env, spec))
         scaled, random_action[step] = choose(obs)

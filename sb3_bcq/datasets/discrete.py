@@ -32,10 +32,11 @@ from stable_baselines3 import DQN
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.env_util import make_atari_env, make_vec_env
 from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecTransposeImage
-from tqdm.auto import tqdm
 
 from sb3_bcq.common.arguments import positive_int, probability, random_seed
 from sb3_bcq.common.evaluation import EVAL_SEED_OFFSET, PAPER_EVAL_EPISODES, evaluate
+from sb3_bcq.common.progress import ProgressBar, progress
+from sb3_bcq.common.threads import training_threads
 from sb3_bcq.common.utils import flush_denormal
 from sb3_bcq.datasets.behavioral import NOISE_STREAM
 from sb3_bcq.datasets.io import MODEL_NAME, check_output, file_sha256, load_provenance, write_dataset
@@ -191,8 +192,8 @@ def train_behavioral_dqn(
     policy = kwargs.pop("policy", "CnnPolicy" if is_atari(env_id) else "MlpPolicy")
     env = make_discrete_env(env_id, seed)
     model = DQN(policy, env, seed=seed, device=device, **kwargs)
-    with flush_denormal():
-        model.learn(int(steps), progress_bar=progress_bar)
+    with training_threads(), flush_denormal():
+        model.learn(int(steps), callback=[ProgressBar()] if progress_bar else None)
     env.close()
     settings = {"algo": "stable_baselines3.DQN", "policy": policy, "steps": int(steps), "seed": seed, **kwargs}
     return model, settings
@@ -277,7 +278,7 @@ def collect_discrete(
     env_returns: list[float] = []
     obs = env.reset()
     low_noise = rng.random() < low_noise_prob
-    for step in tqdm(range(size), desc="discrete", disable=not progress_bar, unit="step"):
+    for step in progress(range(size), desc="discrete", disable=not progress_bar, unit="step"):
         # The authors' order: a noisy episode's extra random action first, then the low-noise policy's own.
         extra = 0.0 if low_noise else random_action_prob - low_noise_epsilon
         random_action[step] = rng.random() < extra or rng.random() < low_noise_epsilon

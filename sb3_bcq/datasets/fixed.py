@@ -86,6 +86,7 @@ def make_fixed(
         }
         # A scratch copy in the checkpoint folder, which write_dataset copies into the dataset it builds.
         model_file = run.partial / MODEL_NAME
+        run.partial.mkdir(parents=True, exist_ok=True)  # a run without checkpoints has not made it yet
         run.model.save(model_file)
         buffer = run.model.replay_buffer
         write_dataset(out, buffer, provenance, run.extras(), overwrite=overwrite, model_file=model_file)

@@ -20,6 +20,7 @@ import yaml
 from sb3_bcq.algorithms import offline_algorithm
 from sb3_bcq.common.buffers import MINARI_PREFIX
 from sb3_bcq.common.files import read_json, write_text
+from sb3_bcq.common.threads import THREADS_VARIABLE
 from sb3_bcq.datasets.collected import make_imitation, make_noisy_expert, make_random
 from sb3_bcq.datasets.concurrent import OfflineLearner, run_concurrent
 from sb3_bcq.datasets.experts import train_experts
@@ -182,6 +183,8 @@ def run_task(folder: str | os.PathLike) -> None:
     root = _root_of(folder, task.path)
     params = task.params
     exit_with_parent()
+    # The grid's share of the cores is the task's thread count: every training run of the task keeps it.
+    os.environ[THREADS_VARIABLE] = str(max(1, int(task.num_cpus)))
     th.set_num_threads(max(1, int(task.num_cpus)))
     if task.kind == "train":
         # The zoo extra: only training runs need rl_zoo3 (sb3_bcq.train imports it as it loads).
