@@ -107,6 +107,18 @@ with h5py.File('$work/tiny.hdf5', 'w') as f:
     f['timeouts'] = np.arange(n) % 25 == 24
 assert load_d4rl('$work/tiny.hdf5', env_id='Pendulum-v1').buffer.size() > 0"
 
+# [tensorboard]
+py=$(fresh_venv tensorboard)
+step tensorboard "BCQ with tensorboard_log= on a dataset folder, its event file read back"
+"$py" -c "import glob
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from sb3_bcq import BCQ
+BCQ('MlpPolicy', None, '$work/pendulum-random', tensorboard_log='$work/tb', policy_kwargs={'net_arch': [32, 32]}).learn(20)
+(events,) = glob.glob('$work/tb/**/events.out.tfevents.*', recursive=True)
+accumulator = EventAccumulator(events)
+accumulator.Reload()
+assert 'train/critic_loss' in accumulator.Tags()['scalars'], accumulator.Tags()"
+
 # [box2d]
 py=$(fresh_venv box2d)
 step box2d "a discrete dataset of LunarLander-v3 from SB3's DQN"
