@@ -9,6 +9,7 @@ file recorded from e78584a (``tests/data/equivalence_e78584a.npz``), so that a r
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -19,6 +20,7 @@ import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import Logger
 
+from sb3_bcq.common.threads import THREADS_VARIABLE
 from tests.conftest import DumpedRows, fill_random_buffer
 
 N_ITERATIONS = 200
@@ -228,11 +230,23 @@ CASES: dict[str, Callable[[], dict[str, np.ndarray]]] = {
 
 
 def run_case(name: str) -> dict[str, np.ndarray]:
-    """One case, on one torch thread, every random generator seeded the same way each time."""
+    """
+    One case, every random generator seeded the same way each time, on one torch thread: the values were recorded
+    on one, and a sum split over more threads is not added in the same order.
+    """
+    previous = th.get_num_threads(), os.environ.get(THREADS_VARIABLE)
+    os.environ[THREADS_VARIABLE] = "1"
     th.set_num_threads(1)
     th.manual_seed(0)
     np.random.seed(0)
-    return CASES[name]()
+    try:
+        return CASES[name]()
+    finally:
+        th.set_num_threads(previous[0])
+        if previous[1] is None:
+            del os.environ[THREADS_VARIABLE]
+        else:
+            os.environ[THREADS_VARIABLE] = previous[1]
 
 
 def save_models(folder: str) -> None:

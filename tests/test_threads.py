@@ -14,6 +14,7 @@ from tests.conftest import SMALL_NET
 def start_up(monkeypatch: pytest.MonkeyPatch) -> None:
     """torch's count as at start-up, nobody's choice, and no variable set."""
     monkeypatch.delenv(threads.THREADS_VARIABLE, raising=False)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     monkeypatch.setattr(threads, "_START_UP_THREADS", th.get_num_threads())
 
 
@@ -65,6 +66,9 @@ def test_chosen_counts_win_in_order(monkeypatch, start_up):
         threads.choose_threads(0)
     monkeypatch.delenv(threads.THREADS_VARIABLE)
     monkeypatch.setattr(threads, "_START_UP_THREADS", th.get_num_threads() + 1)  # someone set torch's count
+    assert threads.choose_threads() == th.get_num_threads()
+    monkeypatch.setattr(threads, "_START_UP_THREADS", th.get_num_threads())
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # OpenMP's count, which torch's start-up count follows
     assert threads.choose_threads() == th.get_num_threads()
 
 

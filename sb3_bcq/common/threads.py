@@ -6,8 +6,9 @@ docs/benchmarks.md). No fixed count wins both, so by default a run counts the co
 over a short window before it starts (Linux's ``/proc/stat``) and takes one thread per idle core.
 
 A count that someone chose wins, in this order: a model's ``num_threads``, the ``SB3_BCQ_THREADS`` variable (a whole
-number), and a count set with ``torch.set_num_threads`` before the run to anything other than what torch had when
-this module was imported (its start-up default, unless it was set before).
+number), torch's count when ``OMP_NUM_THREADS`` is set, and a count set with ``torch.set_num_threads`` before the
+run to anything other than what torch had when this module was imported (its start-up default, unless it was set
+before).
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from contextlib import contextmanager
 import torch as th
 
 THREADS_VARIABLE = "SB3_BCQ_THREADS"
+# OpenMP's own setting, which torch's start-up count follows: someone who set it chose the count.
+_OPENMP_VARIABLE = "OMP_NUM_THREADS"
 # torch's count when the package was imported: a different count at a run's start was set by someone, and is kept.
 _START_UP_THREADS = th.get_num_threads()
 # A core counts as idle when at least this share of its time in the window was idle.
@@ -92,7 +95,7 @@ def choose_threads(requested: int | None = None) -> int:
         if requested < 1:
             raise ValueError(f"num_threads must be at least 1, got {requested}")
         return requested
-    if th.get_num_threads() != _START_UP_THREADS:
+    if th.get_num_threads() != _START_UP_THREADS or _OPENMP_VARIABLE in os.environ:
         return th.get_num_threads()
     idle = idle_cores()
     if idle is None:
