@@ -6,10 +6,12 @@ from __future__ import annotations
 import copy
 
 import numpy as np
+import pytest
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_bcq import BC
+from sb3_bcq.common import DatasetError
 from sb3_bcq.evaluation import FQE
 from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer
 
@@ -104,3 +106,114 @@ def test_every_optimizer_follows_the_learning_rate_schedule() -> None:
         # The rate of the last step: progress remaining after 3 of 4 steps is 0.25.
         rates = {group["lr"] for optimizer in optimizers.values() for group in optimizer.param_groups}
         assert rates == {np.float64(1e-3 * 0.25)}, (cls.__name__, kwargs, rates)
+
+
+# --- Edges the mutation run of issue 29 found untested ------------------------------------------------------------
+
+
+def test_cache_and_estimates_span_more_than_one_chunk() -> None:
+    """Datasets larger than one forward pass (4096 rows) are read chunk by chunk, each chunk its own rows."""
+    from sb3_bcq.evaluation import fqe as fqe_module
+
+    policy, _ = policy_and_data()
+    data = fill_random_buffer("Pendulum-v1", fqe_module._CHUNK + 300, seed=3)
+    fqe = FQE(policy, data, batch_size=8, policy_kwargs=SMALL_NET, seed=0)
+    used, fresh = cached_against_fresh(fqe)
+    assert len(used) == fqe_module._CHUNK + 300
+    th.testing.assert_close(used, fresh)
+    obs = data.observations[:, 0].astype(np.float64)  # float64 observations are read as float32
+    values = fqe.q_values(obs)
+    assert values.dtype == np.float64 and values.shape == (len(obs),)
+    with th.no_grad():
+        states = th.as_tensor(obs[-5:], dtype=th.float32)
+        expected = fqe.policy.q_value(states, fqe.evaluated(states)).reshape(-1).numpy()
+    np.testing.assert_allclose(values[-5:], expected, rtol=1e-6)
+    assert fqe.q_values(obs[:0]).shape == (0,)
+    estimate = fqe.estimate()
+    assert estimate.gamma == 0.99 and estimate.n_pairs == len(obs)
+
+
+def test_q_values_of_given_actions_in_two_dimensions() -> None:
+    from gymnasium import spaces
+
+    space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+    obs_space = spaces.Box(-np.inf, np.inf, (3,), np.float32)
+    buffer = ReplayBuffer(64, obs_space, space, device="cpu")
+    rng = np.random.default_rng(0)
+    for _ in range(64):
+        obs = rng.normal(size=(1, 3)).astype(np.float32)
+        buffer.add(obs, obs, rng.uniform(-1, 1, (1, 2)), np.ones(1), np.zeros(1), [{}])
+    policy = BC("MlpPolicy", None, replay_buffer=buffer, batch_size=8, policy_kwargs=SMALL_NET, seed=0)
+    fqe = FQE(policy, buffer, batch_size=8, policy_kwargs=SMALL_NET, seed=0)
+    obs, actions = buffer.observations[:7, 0], buffer.actions[:7, 0]
+    with th.no_grad():
+        expected = fqe.policy.q_value(th.as_tensor(obs), th.as_tensor(actions)).reshape(-1).numpy()
+    np.testing.assert_allclose(fqe.q_values(obs, actions), expected, rtol=1e-6)
+
+
+def test_value_bounds_keep_zero_inside() -> None:
+    from sb3_bcq.evaluation import value_bounds
+
+    assert value_bounds(np.array([-1.0, -2.0]), 0.9) == pytest.approx((-20.0, 0.0))
+    assert value_bounds(np.array([0.5, 2.0]), 0.9) == pytest.approx((0.0, 20.0))
+
+
+def test_episode_starts_of_short_and_unfinished_buffers() -> None:
+    from gymnasium import spaces
+
+    from sb3_bcq.evaluation import episode_starts
+
+    box = spaces.Box(-1.0, 1.0, (1,), np.float32)
+    buffer = ReplayBuffer(10, box, box, device="cpu")
+    assert episode_starts(buffer).dtype == np.int64 and len(episode_starts(buffer)) == 0
+    buffer.add(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), [{}])
+    np.testing.assert_array_equal(episode_starts(buffer), [0])  # one row, not yet ended: it starts an episode
+    for done in (0, 1, 0, 0, 1):  # rows 1-5; the last filled row ends an episode, and nothing follows it yet
+        buffer.add(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), np.array([done]), [{}])
+    starts = episode_starts(buffer)
+    np.testing.assert_array_equal(starts, [0, 3])
+    assert starts.max() < buffer.pos
+
+
+def test_fqe_settings_reach_the_model_and_bad_ones_are_refused(tmp_path) -> None:
+    import gymnasium as gym
+
+    policy, data = policy_and_data()
+    policy.save(tmp_path / "bc.zip")
+    fqe = FQE(str(tmp_path / "bc.zip"), data, env=gym.make("Pendulum-v1"), target_update_interval=1, verbose=0)
+    assert fqe.evaluated_path == str(tmp_path / "bc.zip") and fqe.get_env() is not None
+    assert (fqe.batch_size, fqe._stats_window_size, fqe.verbose) == (256, 100, 0)  # the defaults the docs name
+    with pytest.raises(ValueError, match="target_update_interval must be positive, got 0"):
+        FQE(policy, data, target_update_interval=0)
+    # The env's bounds are the model's: data scaled from other bounds is refused, also for FQE.
+    from gymnasium import spaces
+
+    narrow = ReplayBuffer(128, data.observation_space, spaces.Box(0.3, 0.5, (1,), np.float32), device="cpu")
+    copy_rows(data, narrow, range(128))
+    with pytest.raises(DatasetError, match=r"low=\[0.3\]"):
+        FQE(policy, narrow, env=gym.make("Pendulum-v1"))
+    fqe.set_policy(policy, deterministic=False)
+    assert fqe.deterministic is False and fqe.evaluated.deterministic is False
+
+
+def test_a_non_finite_fqe_loss_is_named() -> None:
+    policy, data = policy_and_data()
+    fqe = FQE(policy, data, batch_size=8, policy_kwargs=SMALL_NET, seed=0)
+    loss = fqe.critic_loss
+    fqe.critic_loss = lambda batch, actions: (loss(batch, actions)[0] * np.nan, *loss(batch, actions)[1:])
+    with pytest.raises(FloatingPointError, match="FQE: critic_loss became non-finite"):
+        fqe.learn(2)
+
+
+def test_fqe_load_passes_its_arguments_to_sb3(tmp_path, capsys) -> None:
+    import gymnasium as gym
+
+    policy, data = policy_and_data()
+    FQE(policy, data, policy_kwargs=SMALL_NET).save(tmp_path / "fqe.zip")
+    loaded = FQE.load(tmp_path / "fqe.zip", env=gym.make("Pendulum-v1"), custom_objects={"gamma": 0.5})
+    assert loaded.gamma == 0.5 and loaded.get_env() is not None
+    assert "SYSTEM INFO" not in capsys.readouterr().out
+    FQE.load(tmp_path / "fqe.zip", print_system_info=True)
+    assert "SYSTEM INFO" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="FQE has no policy to evaluate: pass it to FQE"):
+        loaded.predict(data.observations[:2, 0])

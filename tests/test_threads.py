@@ -85,3 +85,33 @@ def test_learn_trains_on_the_chosen_count_and_restores_torchs(monkeypatch, pendu
     model.num_threads = 1
     model.learn(1)
     assert seen[-1] == 1 and th.get_num_threads() == before
+
+
+STAT = """cpu  60935 1806 6687 106132 497 0 212 122 0 0
+cpu0 15604 898 2365 68957 96 0 121 61 0 0
+cpu1 45330 907 4322 37174 400 0 90 60 7 9
+
+intr 401660 0 0
+cpu12 1 2 3 4 5 6 7 8 9 10
+"""
+
+
+def test_proc_stat_is_read_per_core():
+    # idle = idle + iowait (fields 4 and 5); all = user, nice, system, idle, iowait, irq, softirq, steal (guest
+    # time is already counted in user); the machine's total line and other lines are not cores.
+    assert threads.parse_cpu_times(STAT) == {
+        0: (68957 + 96, 15604 + 898 + 2365 + 68957 + 96 + 0 + 121 + 61),
+        1: (37174 + 400, 45330 + 907 + 4322 + 37174 + 400 + 0 + 90 + 60),
+        12: (4 + 5, 1 + 2 + 3 + 4 + 5 + 6 + 7 + 8),
+    }
+
+
+def test_cores_without_an_affinity_call_are_the_machines(monkeypatch):
+    def missing(pid):
+        raise AttributeError("sched_getaffinity")
+
+    monkeypatch.setattr(threads.os, "sched_getaffinity", missing)
+    monkeypatch.setattr(threads.os, "cpu_count", lambda: 6)
+    assert threads.available_cores() == 6
+    monkeypatch.setattr(threads.os, "cpu_count", lambda: None)
+    assert threads.available_cores() == 1

@@ -152,3 +152,34 @@ def test_a_run_of_whole_log_intervals_is_not_dumped_twice(pendulum_buffer):
     model.learn(0, reset_num_timesteps=False)
     model.learn(3, log_interval=10, reset_num_timesteps=False)
     assert dumps == [10, 20, 23]
+
+
+def test_a_resumed_runs_bar_counts_its_own_steps(pendulum_buffer, capsys):
+    model = BC("MlpPolicy", None, replay_buffer=pendulum_buffer, batch_size=16, policy_kwargs=SMALL_NET)
+    model.learn(10)
+    capsys.readouterr()
+    model.learn(5, reset_num_timesteps=False, progress_bar=True)
+    out = capsys.readouterr().out
+    assert "5/5" in out and "15/" not in out
+
+
+def test_the_env_error_names_every_callback_but_the_bar(pendulum_buffer):
+    model = BCQ("MlpPolicy", None, replay_buffer=pendulum_buffer, batch_size=16, policy_kwargs=SMALL_NET)
+    evaluation = EvalCallback(gym.make("Pendulum-v1"), eval_freq=5, n_eval_episodes=1)
+    with pytest.raises(ValueError, match=r"reads the model's env \(_Counter, EvalCallback\)"):
+        model.learn(10, callback=[_Counter(), evaluation], progress_bar=True)
+
+
+def test_load_and_save_pass_their_arguments_to_sb3(pendulum_buffer, tmp_path, capsys):
+    model = BC("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer, batch_size=16, policy_kwargs=SMALL_NET)
+    model.dataset_path = "data/somewhere"  # as a model trained from a folder records it
+    model.save(tmp_path / "bc.zip")
+    assert BC.load(tmp_path / "bc.zip").dataset_path == "data/somewhere"
+    model.save(tmp_path / "bc.zip", exclude=["dataset_path"])
+    assert BC.load(tmp_path / "bc.zip").dataset_path is None
+    model.save(tmp_path / "bc.zip")
+    loaded = BC.load(tmp_path / "bc.zip", custom_objects={"batch_size": 7}, env=gym.make("Pendulum-v1"))
+    assert loaded.batch_size == 7 and loaded.get_env() is not None
+    assert "SYSTEM INFO" not in capsys.readouterr().out
+    BC.load(tmp_path / "bc.zip", print_system_info=True)
+    assert "SYSTEM INFO" in capsys.readouterr().out

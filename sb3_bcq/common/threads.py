@@ -34,12 +34,19 @@ def _cpu_times() -> dict[int, tuple[int, int]] | None:
     """Per core: (idle ticks, all ticks) since boot, from /proc/stat; None where it cannot be read."""
     try:
         with open("/proc/stat") as stat:
-            lines = stat.read().splitlines()
+            return parse_cpu_times(stat.read())
     except OSError:
         return None
+
+
+def parse_cpu_times(text: str) -> dict[int, tuple[int, int]]:
+    """
+    :param text: the content of Linux's ``/proc/stat``
+    :return: per core number: (idle ticks, all ticks), idle counting ``iowait`` and all counting user to steal
+    """
     times = {}
-    for line in lines:
-        name, *values = line.split()
+    for line in text.splitlines():
+        name, *values = line.split() or [""]
         if name.startswith("cpu") and name[3:].isdigit():
             ticks = [int(value) for value in values[:8]]
             times[int(name[3:])] = (ticks[3] + ticks[4], sum(ticks))  # idle + iowait; user to steal
