@@ -180,9 +180,10 @@ def test_fqe_settings_reach_the_model_and_bad_ones_are_refused(tmp_path) -> None
 
     policy, data = policy_and_data()
     policy.save(tmp_path / "bc.zip")
-    fqe = FQE(str(tmp_path / "bc.zip"), data, env=gym.make("Pendulum-v1"), target_update_interval=1, verbose=0)
+    fqe = FQE(str(tmp_path / "bc.zip"), data, env=gym.make("Pendulum-v1"), target_update_interval=1)
     assert fqe.evaluated_path == str(tmp_path / "bc.zip") and fqe.get_env() is not None
     assert (fqe.batch_size, fqe._stats_window_size, fqe.verbose) == (256, 100, 0)  # the defaults the docs name
+    assert FQE(policy, data, tensorboard_log=str(tmp_path / "tb")).tensorboard_log == str(tmp_path / "tb")
     with pytest.raises(ValueError, match="target_update_interval must be positive, got 0"):
         FQE(policy, data, target_update_interval=0)
     # The env's bounds are the model's: data scaled from other bounds is refused, also for FQE.
@@ -215,5 +216,50 @@ def test_fqe_load_passes_its_arguments_to_sb3(tmp_path, capsys) -> None:
     assert "SYSTEM INFO" not in capsys.readouterr().out
     FQE.load(tmp_path / "fqe.zip", print_system_info=True)
     assert "SYSTEM INFO" in capsys.readouterr().out
-    with pytest.raises(ValueError, match="FQE has no policy to evaluate: pass it to FQE"):
+    with pytest.raises(ValueError, match=r"^FQE has no policy to evaluate: pass it to FQE"):
         loaded.predict(data.observations[:2, 0])
+
+
+def test_a_discrete_fqe_built_from_its_env_alone(tmp_path) -> None:
+    """The env decides the kind of action space when no dataset is given yet; the dataset comes later."""
+    import gymnasium as gym
+
+    from sb3_bcq import DiscreteBC
+
+    env = gym.make("CartPole-v1")
+    data = ReplayBuffer(64, env.observation_space, env.action_space, device="cpu")
+    rng = np.random.default_rng(0)
+    for _ in range(64):
+        obs = rng.normal(size=(1, 4)).astype(np.float32)
+        data.add(obs, obs, rng.integers(2, size=(1, 1)), np.ones(1), np.zeros(1), [{}])
+    policy = DiscreteBC("MlpPolicy", env, replay_buffer=data, batch_size=8, policy_kwargs=SMALL_NET, seed=0)
+    fqe = FQE(policy, env=env, batch_size=8, policy_kwargs=SMALL_NET)
+    fqe.set_dataset(data)
+    fqe.learn(3)
+    assert fqe._n_updates == 3
+
+
+def test_an_fqe_of_one_transition_estimates() -> None:
+    policy, data = policy_and_data()
+    one = ReplayBuffer(1, data.observation_space, data.action_space, device="cpu")
+    copy_rows(data, one, range(1))
+    fqe = FQE(policy, one, batch_size=1, policy_kwargs=SMALL_NET, seed=0)
+    fqe.learn(2)
+    estimate = fqe.estimate()
+    assert estimate.n_pairs == 1 and estimate.n_initial_states == 1
+
+
+def test_saved_models_hold_no_network_aliases_nor_caches(tmp_path) -> None:
+    """The .zip's data holds settings; networks are in the policy's state, caches are rebuilt (not stored twice)."""
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    policy, data = policy_and_data()
+    fqe = FQE(policy, data, batch_size=8, policy_kwargs=SMALL_NET, seed=0)
+    fqe.learn(2)
+    policy.learn(2)
+    for model, path in ((fqe, tmp_path / "fqe.zip"), (policy, tmp_path / "bc.zip")):
+        model.save(path)
+        saved, _, _ = load_from_zip_file(path)
+        unwanted = {"critic", "critic_target", "actor", "_next_actions", "_next_actions_key", "_source"}
+        unwanted |= {"_checked_version", "_loss_names", "_dataset", "_dataset_generator", "replay_buffer"}
+        assert not unwanted & set(saved), unwanted & set(saved)

@@ -33,6 +33,27 @@ def test_idle_cores_counts_the_cores_mostly_idle_over_the_window(monkeypatch, sh
     assert threads.idle_cores(window_s=0) == expected
 
 
+def test_idle_cores_from_readings_since_boot(monkeypatch):
+    """The shares are of the ticks within the window (after minus before), not of the counts since boot."""
+    before = {0: (9000, 10000), 1: (100, 10000), 2: (50, 100)}
+    after = {0: (9100, 11000), 1: (1100, 11000), 2: (51, 101)}  # core 0 busy, 1 idle, 2 one idle tick
+    readings = iter([before, after])
+    monkeypatch.setattr(threads, "_cpu_times", lambda: next(readings))
+    monkeypatch.setattr(threads.os, "sched_getaffinity", lambda pid: {0, 1, 2})
+    assert threads.idle_cores(window_s=0) == 2
+    readings = iter([before, before])  # no tick at all in the window: no core counts, and nothing divides by 0
+    monkeypatch.setattr(threads, "_cpu_times", lambda: next(readings))
+    assert threads.idle_cores(window_s=0) == 0
+
+    def missing(pid):
+        raise AttributeError("sched_getaffinity")
+
+    readings = iter([before, after])  # without an affinity call, every core of /proc/stat is ours
+    monkeypatch.setattr(threads, "_cpu_times", lambda: next(readings))
+    monkeypatch.setattr(threads.os, "sched_getaffinity", missing)
+    assert threads.idle_cores(window_s=0) == 2
+
+
 def test_idle_cores_reads_only_the_cores_this_process_may_use(monkeypatch):
     readings = iter([ticks({0: 0, 1: 0, 2: 0}, total=0), ticks({0: 1.0, 1: 1.0, 2: 1.0})])
     monkeypatch.setattr(threads, "_cpu_times", lambda: next(readings))

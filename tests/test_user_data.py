@@ -177,6 +177,8 @@ def test_load_and_save_pass_their_arguments_to_sb3(pendulum_buffer, tmp_path, ca
     assert BC.load(tmp_path / "bc.zip").dataset_path == "data/somewhere"
     model.save(tmp_path / "bc.zip", exclude=["dataset_path"])
     assert BC.load(tmp_path / "bc.zip").dataset_path is None
+    model.save(tmp_path / "bc.zip", ["dataset_path"])  # SB3's exclude, given by position
+    assert BC.load(tmp_path / "bc.zip").dataset_path is None
     model.save(tmp_path / "bc.zip")
     loaded = BC.load(tmp_path / "bc.zip", custom_objects={"batch_size": 7}, env=gym.make("Pendulum-v1"))
     assert loaded.batch_size == 7 and loaded.get_env() is not None

@@ -209,14 +209,12 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         self._next_actions: th.Tensor | None = None
         self._next_actions_key: tuple[TensorDataset, Any] | None = None
         self._source = policy
-        # FQE trains on either kind of action space: the env's, else the dataset's (read once here), else the
-        # evaluated policy's. The policy is checked against it when it is attached.
+        # FQE trains on either kind of action space: the env's, else the dataset's (read once here; without
+        # either there are no spaces, which _init_offline refuses). The policy is checked against it when attached.
         kind = getattr(self, "action_space", None)
         if kind is None and replay_buffer is not None:
             replay_buffer = read_dataset(replay_buffer)
             kind = replay_buffer.buffer.action_space
-        if kind is None:
-            kind = getattr(policy, "action_space", None)
         if isinstance(kind, spaces.Discrete):
             self.offline_action_space = spaces.Discrete
         self._init_offline(env, replay_buffer, _init_setup_model)
