@@ -44,7 +44,7 @@ MUTANTS: list[tuple[str, str, str, str, list[str]]] = [
         OFFLINE,
         "        self.policy.set_training_mode(True)\n        self._update_learning_rate",
         "        self.policy.set_training_mode(False)\n        self._update_learning_rate",
-        [EQUIVALENCE, "tests/test_bcq.py", "tests/test_discrete_bcq.py"],
+        [EQUIVALENCE, "tests/test_new_algorithm.py", "tests/test_bcq.py"],
     ),
     (
         "loop: losses logged under each other's names",
@@ -79,7 +79,7 @@ MUTANTS: list[tuple[str, str, str, str, list[str]]] = [
         OFFLINE,
         "        if version == self._checked_version:",
         "        if self._checked_version is not None:",
-        ["tests/test_buffers.py", "tests/test_baselines.py", "tests/test_bcq.py"],
+        [USER, "tests/test_buffers.py", "tests/test_baselines.py"],
     ),
     (
         "dataset: the env never read",
@@ -135,7 +135,7 @@ MUTANTS: list[tuple[str, str, str, str, list[str]]] = [
         ARGUMENTS,
         '        reasons = "; ".join(f"{name}: {ONLINE_ONLY_ARGUMENTS[name]}" for name in given)\n',
         '        reasons = ""\n',
-        ["tests/test_buffers.py", "tests/test_new_algorithm.py", "tests/test_zoo.py"],
+        [USER, "tests/test_buffers.py", "tests/test_new_algorithm.py"],
     ),
     (
         "load: the dataset given to load() dropped",

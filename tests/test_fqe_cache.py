@@ -184,6 +184,8 @@ def test_fqe_settings_reach_the_model_and_bad_ones_are_refused(tmp_path) -> None
     assert fqe.evaluated_path == str(tmp_path / "bc.zip") and fqe.get_env() is not None
     assert (fqe.batch_size, fqe._stats_window_size, fqe.verbose) == (256, 100, 0)  # the defaults the docs name
     assert FQE(policy, data, tensorboard_log=str(tmp_path / "tb")).tensorboard_log == str(tmp_path / "tb")
+    other = FQE(policy, data, stats_window_size=7, verbose=1, device="cpu")
+    assert (other._stats_window_size, other.verbose, other.device.type) == (7, 1, "cpu")
     with pytest.raises(ValueError, match="target_update_interval must be positive, got 0"):
         FQE(policy, data, target_update_interval=0)
     # The env's bounds are the model's: data scaled from other bounds is refused, also for FQE.

@@ -120,3 +120,31 @@ def test_the_shared_loop_refuses_a_non_finite_loss_of_the_new_algorithm(dataset_
 def test_online_arguments_are_refused_by_name_for_any_offline_algorithm(dataset_folder: str) -> None:
     with pytest.raises(ValueError, match=r"learning_starts, train_freq mean nothing offline .*MeanReward"):
         MeanReward("MlpPolicy", None, replay_buffer=dataset_folder, learning_starts=10, train_freq=4)
+
+
+def test_the_shared_loop_trains_in_training_mode(dataset_folder: str) -> None:
+    """Batch norm in a features extractor updates its running statistics in training mode only: the loop sets it."""
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+    from sb3_bcq import BC
+
+    class Normalised(BaseFeaturesExtractor):
+        def __init__(self, observation_space: Any) -> None:
+            super().__init__(observation_space, features_dim=3)
+            self.norm = nn.BatchNorm1d(3)
+
+        def forward(self, obs: th.Tensor) -> th.Tensor:
+            return self.norm(obs)
+
+    model = BC(
+        "MlpPolicy",
+        None,
+        replay_buffer=dataset_folder,
+        batch_size=32,
+        seed=0,
+        policy_kwargs={"net_arch": [8], "features_extractor_class": Normalised},
+    )
+    model.policy.set_training_mode(False)  # as predict() leaves it
+    model.learn(3)
+    norm = model.policy.features_extractor.norm
+    assert int(norm.num_batches_tracked) == 3 and not th.equal(norm.running_mean, th.zeros(3))

@@ -89,6 +89,9 @@ def test_chosen_counts_win_in_order(monkeypatch, start_up):
     monkeypatch.setattr(threads, "_START_UP_THREADS", th.get_num_threads() + 1)  # someone set torch's count
     assert threads.choose_threads() == th.get_num_threads()
     monkeypatch.setattr(threads, "_START_UP_THREADS", th.get_num_threads())
+    monkeypatch.setattr(threads, "idle_cores", lambda: th.get_num_threads() + 1)  # the default would differ
+    monkeypatch.setattr(threads, "available_cores", lambda: 64)
+    assert threads.choose_threads() == th.get_num_threads() + 1
     monkeypatch.setenv("OMP_NUM_THREADS", "1")  # OpenMP's count, which torch's start-up count follows
     assert threads.choose_threads() == th.get_num_threads()
 

@@ -185,3 +185,39 @@ def test_load_and_save_pass_their_arguments_to_sb3(pendulum_buffer, tmp_path, ca
     assert "SYSTEM INFO" not in capsys.readouterr().out
     BC.load(tmp_path / "bc.zip", print_system_info=True)
     assert "SYSTEM INFO" in capsys.readouterr().out
+
+
+def test_load_replay_buffer_attaches_through_the_one_path(pendulum_buffer, tmp_path):
+    sb3 = BC("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum_buffer, batch_size=16, policy_kwargs=SMALL_NET)
+    sb3.save_replay_buffer(tmp_path / "data.pkl")
+    model = BC("MlpPolicy", "Pendulum-v1", batch_size=16, policy_kwargs=SMALL_NET)
+    model.load_replay_buffer(tmp_path / "data.pkl")
+    assert model.dataset_path == str(tmp_path / "data.pkl")
+    np.testing.assert_array_equal(model.replay_buffer.actions, pendulum_buffer.actions)
+    model.learn(2)
+
+
+def test_a_buffer_that_grows_is_checked_again_at_learn(pendulum_buffer, pendulum_env):
+    buffer = ReplayBuffer(200, pendulum_env.observation_space, pendulum_env.action_space, device="cpu")
+    copy_rows(pendulum_buffer, buffer, range(50))
+    model = BC("MlpPolicy", "Pendulum-v1", replay_buffer=buffer, batch_size=16, policy_kwargs=SMALL_NET)
+    model.learn(2)
+    obs = pendulum_buffer.observations[0]
+    buffer.add(obs, obs, np.zeros((1, 1)), np.array([np.nan]), np.zeros(1), [{}])  # another agent adds a bad row
+    with pytest.raises(DatasetError, match="rewards hold 1 non-finite"):
+        model.learn(2)
+
+
+def test_bounds_that_differ_at_one_end_only_are_refused(pendulum_buffer, pendulum_env):
+    for low, high in ((-1.0, 2.0), (-2.0, 1.0)):
+        other = ReplayBuffer(50, pendulum_env.observation_space, gym.spaces.Box(low, high, (1,), np.float32))
+        copy_rows(pendulum_buffer, other, range(50))
+        with pytest.raises(DatasetError, match="scaled to \\[-1, 1\\] from the bounds"):
+            BC("MlpPolicy", "Pendulum-v1", replay_buffer=other, policy_kwargs=SMALL_NET)
+
+
+def test_online_arguments_are_refused_with_their_reason(pendulum_buffer):
+    with pytest.raises(ValueError, match="learning_starts: only an online algorithm waits before learning"):
+        BC("MlpPolicy", None, replay_buffer=pendulum_buffer, learning_starts=5)
+    with pytest.raises(ValueError, match="replay_buffer_class: the dataset is the buffer"):
+        BCQ("MlpPolicy", None, replay_buffer=pendulum_buffer, replay_buffer_class=ReplayBuffer)
