@@ -52,6 +52,22 @@ def fill_random_buffer(env_id: str, n_steps: int, seed: int = 0, n_envs: int = 1
     return buffer
 
 
+def synthetic_buffer(
+    observation_space: gym.spaces.Space, action_space: gym.spaces.Space, size: int = 64, seed: int = 0
+) -> ReplayBuffer:
+    """``size`` transitions of normal observations (each its own next one), random actions, reward 1, no end."""
+    buffer = ReplayBuffer(size, observation_space, action_space, device="cpu")
+    rng = np.random.default_rng(seed)
+    for _ in range(size):
+        obs = rng.normal(size=(1, *observation_space.shape)).astype(np.float32)
+        if isinstance(action_space, gym.spaces.Discrete):
+            action = rng.integers(action_space.n, size=(1, 1))
+        else:
+            action = rng.uniform(-1, 1, size=(1, *action_space.shape))
+        buffer.add(obs, obs, action, np.ones(1), np.zeros(1), [{}])
+    return buffer
+
+
 def copy_rows(source: ReplayBuffer, target: ReplayBuffer, rows: Iterable[int]) -> None:
     """Add rows of a one-env ``source`` to ``target`` with ``add()``, as a collector would, time-limit ends kept."""
     for i in rows:

@@ -13,7 +13,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from sb3_bcq import BC
 from sb3_bcq.common import DatasetError
 from sb3_bcq.evaluation import FQE
-from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer
+from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer, synthetic_buffer
 
 
 def policy_and_data() -> tuple[BC, ReplayBuffer]:
@@ -136,13 +136,7 @@ def test_cache_and_estimates_span_more_than_one_chunk() -> None:
 def test_q_values_of_given_actions_in_two_dimensions() -> None:
     from gymnasium import spaces
 
-    space = spaces.Box(-1.0, 1.0, (2,), np.float32)
-    obs_space = spaces.Box(-np.inf, np.inf, (3,), np.float32)
-    buffer = ReplayBuffer(64, obs_space, space, device="cpu")
-    rng = np.random.default_rng(0)
-    for _ in range(64):
-        obs = rng.normal(size=(1, 3)).astype(np.float32)
-        buffer.add(obs, obs, rng.uniform(-1, 1, (1, 2)), np.ones(1), np.zeros(1), [{}])
+    buffer = synthetic_buffer(spaces.Box(-np.inf, np.inf, (3,), np.float32), spaces.Box(-1.0, 1.0, (2,), np.float32))
     policy = BC("MlpPolicy", None, replay_buffer=buffer, batch_size=8, policy_kwargs=SMALL_NET, seed=0)
     fqe = FQE(policy, buffer, batch_size=8, policy_kwargs=SMALL_NET, seed=0)
     obs, actions = buffer.observations[:7, 0], buffer.actions[:7, 0]
@@ -229,11 +223,7 @@ def test_a_discrete_fqe_built_from_its_env_alone(tmp_path) -> None:
     from sb3_bcq import DiscreteBC
 
     env = gym.make("CartPole-v1")
-    data = ReplayBuffer(64, env.observation_space, env.action_space, device="cpu")
-    rng = np.random.default_rng(0)
-    for _ in range(64):
-        obs = rng.normal(size=(1, 4)).astype(np.float32)
-        data.add(obs, obs, rng.integers(2, size=(1, 1)), np.ones(1), np.zeros(1), [{}])
+    data = synthetic_buffer(env.observation_space, env.action_space)
     policy = DiscreteBC("MlpPolicy", env, replay_buffer=data, batch_size=8, policy_kwargs=SMALL_NET, seed=0)
     fqe = FQE(policy, env=env, batch_size=8, policy_kwargs=SMALL_NET)
     fqe.set_dataset(data)

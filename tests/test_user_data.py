@@ -15,7 +15,7 @@ from stable_baselines3.common.logger import Logger
 
 from sb3_bcq import BC, BCQ, DiscreteBCQ
 from sb3_bcq.common import DatasetError, read_dataset, save_npz
-from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer
+from tests.conftest import SMALL_NET, copy_rows, fill_random_buffer, synthetic_buffer
 
 
 def dataset_folder(path: pathlib.Path, buffer: ReplayBuffer, env_id: str | None) -> str:
@@ -107,11 +107,7 @@ def test_env_free_evaluation_callback_says_it_needs_the_env(pendulum_buffer):
 
 def test_discrete_env_free_progress_bar(tmp_path, capsys):
     env = gym.make("CartPole-v1")
-    buffer = ReplayBuffer(64, env.observation_space, env.action_space, device="cpu")
-    rng = np.random.default_rng(0)
-    for _ in range(64):
-        obs = rng.normal(size=(1, 4)).astype(np.float32)
-        buffer.add(obs, obs, rng.integers(2, size=(1, 1)), np.ones(1), np.zeros(1), [{}])
+    buffer = synthetic_buffer(env.observation_space, env.action_space)
     DiscreteBCQ("MlpPolicy", None, replay_buffer=buffer, batch_size=8, policy_kwargs=SMALL_NET).learn(
         7, progress_bar=True
     )
