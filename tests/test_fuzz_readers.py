@@ -21,8 +21,11 @@ from sb3_bcq.common import DatasetError, read_dataset
 from sb3_bcq.common.buffers import NPZ_NAME, PICKLE_NAME, PROVENANCE_NAME
 from sb3_bcq.datasets import from_arrays, import_npz, load_dataset, load_provenance, write_dataset
 
+# derandomize: the same examples at every run, so that CI cannot flake; a run with derandomize=False (and more
+# examples) looks further, as it did when these tests were written.
 FUZZ = settings(
     max_examples=30,
+    derandomize=True,
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
@@ -201,7 +204,7 @@ def minari_folder(tmp_path, monkeypatch) -> pathlib.Path:
     return folder
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=15, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(keep=st.floats(0.0, 0.999), noise=st.binary(min_size=1, max_size=64))
 def test_minari_import_of_a_damaged_file(minari_folder, keep, noise):
     from sb3_bcq.datasets import load_minari
@@ -213,3 +216,12 @@ def test_minari_import_of_a_damaged_file(minari_folder, keep, noise):
         reads_or_refuses(read_dataset, "minari:sb3_bcq/fuzz-v0")
     finally:
         minari_folder.write_bytes(content)
+
+
+@pytest.mark.parametrize("dtype", ["U3", "complex64", "datetime64[s]"])
+def test_arrays_that_are_not_real_numbers(dtype):
+    """Found by the fuzzing above: string actions reached numpy's minimum, which raised its own error."""
+    arrays = valid_arrays(np.random.default_rng(0))
+    arrays["actions"] = arrays["actions"].astype(dtype) if dtype != "datetime64[s]" else np.zeros((N, 1), dtype)
+    with pytest.raises(DatasetError, match="actions hold"):
+        from_arrays(**{k: arrays[k] for k in FIELDS})

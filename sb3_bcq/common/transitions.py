@@ -49,6 +49,15 @@ def _as_flags(name: str, values: np.ndarray, source: str) -> np.ndarray:
     return values.astype(np.float32)
 
 
+def _check_numbers(arrays: dict[str, np.ndarray], source: str) -> None:
+    """Refuse arrays of strings, objects or dates: only numbers (and flags) are transitions."""
+    for name, values in arrays.items():
+        if not (np.issubdtype(values.dtype, np.number) or values.dtype == np.bool_):
+            raise DatasetError(f"{source}: {name} hold values of dtype {values.dtype}, not numbers")
+        if np.issubdtype(values.dtype, np.complexfloating):
+            raise DatasetError(f"{source}: {name} hold complex numbers (dtype {values.dtype}), not real ones")
+
+
 def _check_finite(arrays: dict[str, np.ndarray], source: str) -> None:
     for name, values in arrays.items():
         if not (np.issubdtype(values.dtype, np.floating) or np.issubdtype(values.dtype, np.complexfloating)):
@@ -135,6 +144,7 @@ def transitions_buffer(
     size = lengths["observations"]
     if size == 0:
         raise DatasetError(f"{source}: no transitions (the arrays are empty)")
+    _check_numbers(arrays, source)
     _check_finite(arrays, source)
     obs, next_obs = arrays["observations"], arrays["next_observations"]
     if obs.shape != next_obs.shape:
