@@ -178,6 +178,7 @@ def test_load_and_save_pass_their_arguments_to_sb3(pendulum_buffer, tmp_path, ca
     model.save(tmp_path / "bc.zip")
     loaded = BC.load(tmp_path / "bc.zip", custom_objects={"batch_size": 7}, env=gym.make("Pendulum-v1"))
     assert loaded.batch_size == 7 and loaded.get_env() is not None
+    assert BC.load(tmp_path / "bc.zip", batch_size=5).batch_size == 5  # SB3's attributes set on the loaded model
     assert "SYSTEM INFO" not in capsys.readouterr().out
     BC.load(tmp_path / "bc.zip", print_system_info=True)
     assert "SYSTEM INFO" in capsys.readouterr().out
