@@ -32,7 +32,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from sb3_bcq.common.errors import DatasetError
 from sb3_bcq.common.files import savez
-from sb3_bcq.common.minari_source import MINARI_PREFIX, minari_buffer, minari_source_env_id, read_minari
+from sb3_bcq.common.minari_source import MINARI_PREFIX, minari_buffer, read_minari
 
 PICKLE_NAME = "replay_buffer.pkl"
 NPZ_NAME = "replay_buffer.npz"
@@ -67,27 +67,35 @@ def resolve_dataset_path(path: str | os.PathLike) -> pathlib.Path:
     return path
 
 
-def recorded_env_id(source: DatasetSource) -> str | None:
+def read_provenance(folder: str | os.PathLike) -> dict[str, Any] | None:
+    """
+    :param folder: a dataset folder
+    :return: the mapping its ``provenance.json`` holds, or None when it has none
+    :raises DatasetError: the file is not a JSON mapping (a damaged record is an error, not a missing one: the env
+        check it feeds would otherwise pass silently)
+    """
+    path = pathlib.Path(folder) / PROVENANCE_NAME
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        raise DatasetError(f"{str(path)!r} is damaged: not JSON ({error})") from None
+    if not isinstance(record, dict):
+        raise DatasetError(f"{str(path)!r} is damaged: not a JSON mapping")
+    return record
+
+
+def recorded_env_id(source: str | os.PathLike) -> str | None:
     """
     :param source: a dataset path (a folder, or a file in one)
-    :return: the env id its folder's ``provenance.json`` records, or None (no record, or an in-memory buffer)
+    :return: the env id its folder's ``provenance.json`` records, or None (no record)
     """
-    if not isinstance(source, str | os.PathLike):
-        return None
-    if isinstance(source, str) and source.startswith(MINARI_PREFIX):
-        return minari_source_env_id(source)
     path = pathlib.Path(source)
-    record = (path if path.is_dir() else path.parent) / PROVENANCE_NAME
-    if not record.is_file():
-        return None
-    # A damaged record is an error, not a missing one: the env check it feeds would pass silently.
-    try:
-        provenance = json.loads(record.read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as error:
-        raise DatasetError(f"{str(record)!r} is damaged: not JSON ({error})") from None
-    env_id = provenance.get("env_id") if isinstance(provenance, dict) else None
-    if not isinstance(provenance, dict) or (env_id is not None and not isinstance(env_id, str)):
-        raise DatasetError(f"{str(record)!r} is damaged: not a JSON mapping with a string env_id")
+    record = read_provenance(path if path.is_dir() else path.parent) or {}
+    env_id = record.get("env_id")
+    if env_id is not None and not isinstance(env_id, str):
+        raise DatasetError(f"{str(path)!r}: its {PROVENANCE_NAME} is damaged: env_id {env_id!r} is not a string")
     return env_id
 
 
@@ -176,8 +184,10 @@ def read_dataset(source: DatasetSource | LoadedDataset) -> LoadedDataset:
     """
     if isinstance(source, LoadedDataset):
         return source
+    if isinstance(source, ReplayBuffer):
+        return LoadedDataset(source)
     if isinstance(source, str) and source.startswith(MINARI_PREFIX):
-        transitions = read_minari(source)
+        transitions = read_minari(source)  # the buffer and the env it records, from one read
         return LoadedDataset(transitions.buffer, source, transitions.env_id)
     return LoadedDataset(load_buffer(source), dataset_path(source), recorded_env_id(source))
 

@@ -33,6 +33,8 @@ from sb3_bcq.common.transitions import transitions_buffer
 
 # A source "minari:<id>" names a Minari dataset.
 MINARI_PREFIX = "minari:"
+# What h5py and Minari raise on a damaged file: truncated, overwritten, or missing a group.
+_DAMAGED = (OSError, KeyError, TypeError, IndexError, RuntimeError)
 MINARI_EXTRA = 'Minari datasets need the minari extra: pip install -e ".[minari]"'
 
 
@@ -106,7 +108,7 @@ def _opened(open_dataset: Any, name: str) -> Any:
         raise
     except ValueError as error:
         raise DatasetError(f"{name!r} is neither a Minari dataset folder nor a Minari id ({error})") from None
-    except (OSError, KeyError, TypeError, IndexError, RuntimeError) as error:
+    except _DAMAGED as error:
         raise DatasetError(
             f"Minari dataset {name!r} is damaged or unreadable ({type(error).__name__}: {error})"
         ) from None
@@ -174,8 +176,7 @@ def read_minari(name: str, download: bool = False) -> MinariTransitions:
         return _read_transitions(dataset, source)
     except (DatasetError, FileNotFoundError):
         raise
-    except (OSError, KeyError, ValueError, TypeError, IndexError, RuntimeError) as error:
-        # h5py and Minari raise these on a damaged file: truncated, overwritten, or missing a group.
+    except (*_DAMAGED, ValueError) as error:
         raise DatasetError(f"{source} is damaged or unreadable ({type(error).__name__}: {error})") from None
 
 
@@ -247,11 +248,6 @@ def _read_transitions(dataset: Any, source: str) -> MinariTransitions:
         np.asarray(starts, dtype=np.int64),
         dropped,
     )
-
-
-def minari_source_env_id(source: str) -> str | None:
-    """:return: the env id a ``minari:<id>`` source records (what ``recorded_env_id`` reports in errors)"""
-    return minari_env_id(open_minari(source))
 
 
 def minari_buffer(source: str | os.PathLike, download: bool = False) -> ReplayBuffer:

@@ -53,7 +53,6 @@ __all__ = [
     "NO_COLLECTION_ARGUMENTS",
     "OFFLINE_BASE_ARGUMENTS",
     "ONLINE_ONLY_ARGUMENTS",
-    "GradientStepProgressBar",
     "OfflineAlgorithm",
     "check_offline_spaces",
     "reject_online_arguments",

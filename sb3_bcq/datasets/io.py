@@ -22,7 +22,6 @@ from __future__ import annotations
 import datetime
 import hashlib
 import importlib.metadata
-import json
 import os
 import pathlib
 import platform
@@ -43,6 +42,7 @@ from sb3_bcq.common.buffers import (
     load_npz,
     load_pickle,
     n_transitions,
+    read_provenance,
     save_npz,
 )
 from sb3_bcq.common.files import atomic_path, building, check_output, write_json
@@ -215,15 +215,9 @@ def write_dataset(
 
 def load_provenance(folder: str | os.PathLike) -> dict[str, Any]:
     """:return: the provenance of a dataset folder"""
-    path = pathlib.Path(folder) / PROVENANCE_NAME
-    if not path.is_file():
+    record = read_provenance(folder)
+    if record is None:
         raise FileNotFoundError(f"{str(folder)!r} has no {PROVENANCE_NAME}: not a dataset folder written by sb3_bcq")
-    try:
-        record = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise DatasetError(f"{str(path)!r} is damaged: not JSON ({error})") from None
-    if not isinstance(record, dict):
-        raise DatasetError(f"{str(path)!r} is damaged: not a JSON mapping")
     return record
 
 
