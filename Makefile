@@ -10,7 +10,7 @@ PIP = $(PYTHON) -m pip
 TORCH_VERSION ?= 2.13.0
 TORCH_CPU_INDEX ?= https://download.pytorch.org/whl/cpu
 
-.PHONY: help venv install-torch install install-tests demo test smoke-extras lint format clean-venv
+.PHONY: help venv install-torch install install-tests demo test smoke-extras lint type format clean-venv
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | sed -E 's/^([a-z-]+):.*## /  make \1\t/' | expand -t 24
@@ -49,13 +49,38 @@ test: install-tests  ## install the test extras, run the suite (on every core)
 smoke-extras:  ## each README extra in a throwaway venv of its own, running the README's commands for it
 	bash .ci/smoke_extras.sh
 
-lint:  ## ruff check and format check
-	ruff check sb3_bcq tests benchmarks
-	ruff format --check sb3_bcq tests benchmarks
+.PHONY: quickstart wheel-smoke docs
 
-format:  ## ruff format and fix
-	ruff format sb3_bcq tests benchmarks
-	ruff check --fix sb3_bcq tests benchmarks
+quickstart: install  ## run the README's Quick start blocks, as written, in an empty folder (about a minute)
+	python3 .ci/readme_quickstart.py --python $(PYTHON)
+
+wheel-smoke:  ## build the sdist and wheel; in a fresh venv with the wheel, the Quick start and a zoo run
+	bash .ci/wheel_smoke.sh
+
+# The site: Markdown pages (MyST) and each algorithm's parameters from its docstrings (autodoc imports the package).
+# Warnings are errors: a broken link or a docstring that does not parse fails the build.
+docs: install-torch  ## install the docs extra, build the documentation site into docs/_build/html
+	$(PIP) install -e ".[docs]"
+	$(PYTHON) -m sphinx -W --keep-going -b html docs docs/_build/html
+
+# ruff from $(PYTHON)'s environment (the tests extra has it), installed there alone if it is missing.
+RUFF = $(PYTHON) -m ruff
+LINT_PATHS = sb3_bcq tests benchmarks docs/conf.py .ci/readme_quickstart.py
+
+lint: venv  ## ruff check and format check
+	@$(RUFF) --version >/dev/null 2>&1 || $(PIP) install "ruff>=0.6"
+	$(RUFF) check $(LINT_PATHS)
+	$(RUFF) format --check $(LINT_PATHS)
+
+# mypy with the settings of [tool.mypy] in pyproject.toml (SB3's, and every ignore named by its code). It runs on
+# the interpreter's installed packages, so install the test extras first (make install-tests).
+type:  ## mypy on sb3_bcq/
+	$(PYTHON) -m mypy sb3_bcq
+
+format: venv  ## ruff format and fix
+	@$(RUFF) --version >/dev/null 2>&1 || $(PIP) install "ruff>=0.6"
+	$(RUFF) format $(LINT_PATHS)
+	$(RUFF) check --fix $(LINT_PATHS)
 
 clean-venv:  ## remove .venv/
 	rm -rf $(VENV)

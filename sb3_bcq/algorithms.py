@@ -9,6 +9,7 @@ file) all read this table, so that a name means one thing everywhere: ``ddpg`` i
 from __future__ import annotations
 
 import difflib
+from typing import TypeGuard
 
 from stable_baselines3 import DDPG
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -43,14 +44,14 @@ def algorithms() -> dict[str, type[BaseAlgorithm]]:
     return {**table, **{name: getattr(baselines, attribute) for name, attribute in BASELINES.items()}}
 
 
-def is_offline(algo_class: type) -> bool:
+def is_offline(algo_class: type) -> TypeGuard[type[OfflineAlgorithm]]:
     """Whether the algorithm trains from a fixed dataset (and counts gradient steps as time steps)."""
     return isinstance(algo_class, type) and issubclass(algo_class, OfflineAlgorithm)
 
 
 def offline_algorithms() -> dict[str, type[OfflineAlgorithm]]:
     """:return: the offline algorithms of :func:`algorithms`, by name"""
-    return {name: cls for name, cls in algorithms().items() if is_offline(cls)}  # type: ignore[misc]
+    return {name: cls for name, cls in algorithms().items() if is_offline(cls)}
 
 
 def offline_algorithm(name: str) -> type[OfflineAlgorithm]:

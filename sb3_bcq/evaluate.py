@@ -236,7 +236,11 @@ def run_fqe(args: argparse.Namespace) -> str:
             pass
     fqe.learn(args.steps, progress_bar=args.progress_bar)
     estimate = fqe.estimate()
-    truth = true_values(fqe, dataset, env_id, args.samples, args.mc_steps, args.seed) if args.true_value else None
+    truth = (
+        true_values(fqe, dataset, env_id, args.samples, args.mc_steps, args.seed)
+        if args.true_value and env_id
+        else None
+    )
     if args.save:
         with claimed_output(args.save, args.overwrite, folder=False), atomic_path(args.save) as tmp:
             fqe.save(tmp)

@@ -35,6 +35,7 @@ import torch as th
 from rl_zoo3 import hyperparams_opt
 from rl_zoo3 import utils as zoo_utils
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.policies import BasePolicy
 from torch import nn
 
 from sb3_bcq.algorithms import algorithms, is_offline
@@ -153,12 +154,13 @@ def _literal(node: ast.AST, text: str) -> Any:
     elif isinstance(node, ast.Tuple):
         return tuple(_literal(item, text) for item in node.elts)
     elif isinstance(node, ast.Dict) and all(key is not None for key in node.keys):
-        return {_literal(key, text): _literal(value, text) for key, value in zip(node.keys, node.values, strict=True)}
+        keys = [key for key in node.keys if key is not None]  # every one (None stands for a ** unpacking)
+        return {_literal(key, text): _literal(value, text) for key, value in zip(keys, node.values, strict=True)}
     elif isinstance(node, ast.Call) and _dotted(node.func) == "dict" and not node.args:
         if all(keyword.arg is not None for keyword in node.keywords):
             return {keyword.arg: _literal(keyword.value, text) for keyword in node.keywords}
-    elif isinstance(node, ast.Name | ast.Attribute) and _dotted(node) in SAFE_NAMES:
-        return SAFE_NAMES[_dotted(node)]  # type: ignore[index]
+    elif isinstance(node, ast.Name | ast.Attribute) and (name := _dotted(node)) is not None and name in SAFE_NAMES:
+        return SAFE_NAMES[name]
     quote = f" (a string? write it in quotes: '{node.id}')" if isinstance(node, ast.Name) else ""
     raise ValueError(
         f"{ast.unparse(node)!r} in {text!r} is not allowed{quote}: config strings are read as literals (numbers, "
@@ -235,17 +237,17 @@ def sample_bcq_params(trial: optuna.Trial, n_actions: int, n_envs: int, addition
     return hyperparams
 
 
-def convert_bcq_params(params: dict[str, Any]) -> dict[str, Any]:
+def convert_bcq_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     """
     rl_zoo3 converter (``HYPERPARAMS_CONVERTER["bcq"]``, used by ``--trial-id``): a trial's sampled values as
     constructor arguments, the policy's under ``policy_kwargs``.
 
-    :param params: the trial's parameters
+    :param sampled_params: the trial's parameters (named as rl_zoo3's own converters name them)
     :return: constructor arguments
     """
     policy_keys = ("phi", "latent_dim")
-    hyperparams = {key: value for key, value in params.items() if key not in policy_keys}
-    hyperparams["policy_kwargs"] = {key: params[key] for key in policy_keys if key in params}
+    hyperparams = {key: value for key, value in sampled_params.items() if key not in policy_keys}
+    hyperparams["policy_kwargs"] = {key: sampled_params[key] for key in policy_keys if key in sampled_params}
     return hyperparams
 
 
@@ -355,7 +357,7 @@ def _accepted_parameters(function: Callable, skip: set[str]) -> tuple[list[str],
     return names, any(p.kind is p.VAR_KEYWORD for p in parameters)
 
 
-def policy_class(algo_class: type[BaseAlgorithm], policy: Any, where: str = "config") -> type:
+def policy_class(algo_class: type[BaseAlgorithm], policy: Any, where: str = "config") -> type[BasePolicy]:
     """
     The policy class a config's ``policy`` names: an alias of the algorithm (``"MlpPolicy"``), a dotted import
     path (as rl_zoo3 resolves it), or a class.

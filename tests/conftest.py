@@ -93,19 +93,22 @@ def make_loss_diverge(model: object, method: str) -> None:
 
 
 def vae_terms_by_hand(
-    vae: th.nn.Module, obs: th.Tensor, actions: th.Tensor, reconstruction: str = "mean"
+    vae: th.nn.Module, obs: th.Tensor, actions: th.Tensor, reconstruction: str = "mean", max_action: float = 1.0
 ) -> tuple[th.Tensor, th.Tensor]:
     """
     Eq. 13 and Eq. 14 written out, for checking BCQ's VAE objective: the squared reconstruction error at
     z = μ + σ·ε, over every element (``"mean"``, the author's ``F.mse_loss``) or summed over action dimensions then
     averaged over the batch (``"sum"``), and the batch mean of the KL to N(0, 1) from σ² (not log σ). Draws ε as
-    the VAE does: seed torch identically before this and before the call it checks.
+    the VAE does: seed torch identically before this and before the call it checks. ``max_action``: the error is
+    measured in env units, as the author's code does (``max_action * tanh`` against the env's action), for
+    symmetric bounds ±max_action.
 
     :return: the reconstruction term and the KL term
     """
     mean, log_std = vae.encode(obs, actions)
     z = mean + log_std.exp() * th.randn_like(mean)
-    decoded = vae.decoder(th.cat([obs, z], dim=1))
+    decoded = max_action * vae.decoder(th.cat([obs, z], dim=1))
+    actions = max_action * actions
     if reconstruction == "mean":
         reconstruction = th.nn.functional.mse_loss(decoded, actions)
     else:

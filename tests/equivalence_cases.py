@@ -63,11 +63,19 @@ def _cartpole() -> Any:
     return buffer
 
 
+# e78584a measured the VAE's reconstruction error in [-1, 1]; the default since is the author's env units (4x on
+# Pendulum's ±2 bounds), so the cases that pin e78584a's numbers ask for its units.
+E78584A = {"vae_action_units": "scaled"}
+
+
 def bcq_value() -> dict[str, np.ndarray]:
     from sb3_bcq import BCQ
 
     kwargs = {**SMALL, "vae_net_arch": [16, 16]}
-    return _run(BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=_pendulum(), batch_size=32, policy_kwargs=kwargs, seed=0))
+    model = BCQ(
+        "MlpPolicy", "Pendulum-v1", replay_buffer=_pendulum(), batch_size=32, policy_kwargs=kwargs, seed=0, **E78584A
+    )
+    return _run(model)
 
 
 def bcq_value_next() -> dict[str, np.ndarray]:
@@ -81,6 +89,7 @@ def bcq_value_next() -> dict[str, np.ndarray]:
         batch_size=32,
         value_states="next",
         vae_reconstruction="sum",
+        **E78584A,
         learning_rate=lambda progress: 1e-3 * progress,
         policy_kwargs=kwargs,
         seed=1,
@@ -100,6 +109,7 @@ def bcq_clipped_double_q() -> dict[str, np.ndarray]:
         variant="clipped_double_q",
         policy_kwargs=kwargs,
         seed=0,
+        **E78584A,
     )
     return _run(model)
 
@@ -109,7 +119,15 @@ def stacked_bcq() -> dict[str, np.ndarray]:
 
     kwargs = {**SMALL, "vae_net_arch": [16, 16]}
     models = [
-        BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=_pendulum(), batch_size=32, policy_kwargs=kwargs, seed=seed)
+        BCQ(
+            "MlpPolicy",
+            "Pendulum-v1",
+            replay_buffer=_pendulum(),
+            batch_size=32,
+            policy_kwargs=kwargs,
+            seed=seed,
+            **E78584A,
+        )
         for seed in (0, 1)
     ]
     writers = []
@@ -133,7 +151,9 @@ def vae_bc() -> dict[str, np.ndarray]:
     from sb3_bcq import VAEBC
 
     return _run(
-        VAEBC("MlpPolicy", "Pendulum-v1", replay_buffer=_pendulum(), batch_size=32, policy_kwargs=SMALL, seed=0)
+        VAEBC(
+            "MlpPolicy", "Pendulum-v1", replay_buffer=_pendulum(), batch_size=32, policy_kwargs=SMALL, seed=0, **E78584A
+        )
     )
 
 
@@ -203,7 +223,9 @@ def fqe_stochastic() -> dict[str, np.ndarray]:
     from sb3_bcq.evaluation import FQE
 
     data = _pendulum()
-    evaluated = VAEBC("MlpPolicy", "Pendulum-v1", replay_buffer=data, batch_size=32, policy_kwargs=SMALL, seed=5)
+    evaluated = VAEBC(
+        "MlpPolicy", "Pendulum-v1", replay_buffer=data, batch_size=32, policy_kwargs=SMALL, seed=5, **E78584A
+    )
     evaluated.learn(50)
     model = FQE(evaluated, data, batch_size=32, deterministic=False, tau=0.05, policy_kwargs=SMALL, seed=0)
     return _run(model)
@@ -260,7 +282,15 @@ def save_models(folder: str) -> None:
     pendulum, cartpole = _pendulum(), _cartpole()
     bcq_kwargs = {**SMALL, "vae_net_arch": [16, 16]}
     models = {
-        "bcq": BCQ("MlpPolicy", "Pendulum-v1", replay_buffer=pendulum, batch_size=32, policy_kwargs=bcq_kwargs, seed=0),
+        "bcq": BCQ(
+            "MlpPolicy",
+            "Pendulum-v1",
+            replay_buffer=pendulum,
+            batch_size=32,
+            policy_kwargs=bcq_kwargs,
+            seed=0,
+            **E78584A,
+        ),
         "bcq_clipped_double_q": BCQ(
             "MlpPolicy",
             "Pendulum-v1",
@@ -269,6 +299,7 @@ def save_models(folder: str) -> None:
             variant="clipped_double_q",
             policy_kwargs=bcq_kwargs,
             seed=0,
+            **E78584A,
         ),
         "discrete_bcq": DiscreteBCQ(
             "MlpPolicy", "CartPole-v1", replay_buffer=cartpole, batch_size=32, policy_kwargs=SMALL, seed=0

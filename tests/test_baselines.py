@@ -494,9 +494,10 @@ def test_vae_bc_loss_is_bcqs(pendulum_buffer):
     th.manual_seed(3)
     loss, reconstruction_loss, kl = model.vae_loss(data.observations, data.actions)
     th.manual_seed(3)
-    shared = vae_loss(model.vae, data.observations, data.actions, 0.5)
+    shared = vae_loss(model.vae, data.observations, data.actions, 0.5, weights=th.tensor([4.0]))
     th.manual_seed(3)
-    expected_rec, expected_kl = vae_terms_by_hand(model.vae, data.observations, data.actions)
+    # Pendulum's torque lies in [-2, 2]: the default measures the error in env units, as the author's code
+    expected_rec, expected_kl = vae_terms_by_hand(model.vae, data.observations, data.actions, max_action=2.0)
     assert reconstruction_loss.item() == pytest.approx(expected_rec.item(), rel=1e-5)
     assert kl.item() == pytest.approx(expected_kl.item(), rel=1e-5)
     assert loss.item() == pytest.approx((expected_rec + expected_kl / 2).item(), rel=1e-5)  # λ = 1/J, J = 2

@@ -61,7 +61,8 @@ def test_vae_loss_matches_hand_computation(pendulum_buffer):
     th.manual_seed(3)
     loss, reconstruction_loss, kl = model.vae_loss(data.observations, data.actions)
     th.manual_seed(3)
-    expected_rec, expected_kl = vae_terms_by_hand(model.vae, data.observations, data.actions)
+    # Pendulum's torque lies in [-2, 2]: the default measures the error in env units, as the author's code
+    expected_rec, expected_kl = vae_terms_by_hand(model.vae, data.observations, data.actions, max_action=2.0)
     assert reconstruction_loss.item() == pytest.approx(expected_rec.item(), rel=1e-5)
     assert kl.item() == pytest.approx(expected_kl.item(), rel=1e-5)
     assert loss.item() == pytest.approx((expected_rec + expected_kl / model.policy.latent_dim).item(), rel=1e-5)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 import json
 import os
 import pathlib
@@ -471,6 +472,7 @@ if mode == "fail" or (mode == "flaky" and attempts < 2):
     sys.exit(3)
 (folder / "dataset").mkdir(exist_ok=True)
 (folder / "dataset" / "provenance.json").write_text("{}")
+(folder / "dataset" / "replay_buffer.npz").write_text("stand-in")
 """
 
 
@@ -900,3 +902,27 @@ def test_a_variant_keeps_one_colour_in_every_panel():
     first, second = agent_color("test_variant_a"), agent_color("test_variant_b")
     assert first != second and {first, second}.isdisjoint(COLORS[name] for name in _NAMED)
     assert agent_color("test_variant_a") == first and agent_color("bcq") == COLORS["bcq"]
+
+
+def test_a_grid_resumes_from_a_copy_holding_only_the_small_files(finished_grid, tmp_path):
+    """A git copy of a grid folder (results/.gitignore) has its finished runs' records, not their datasets or
+    models: finished runs stay finished, a dataset is remade only for a run that needs it again."""
+    copy = tmp_path / "clone"
+    shutil.copytree(finished_grid, copy)
+    for path in copy.glob("**/*"):
+        if path.is_file() and not fnmatch.fnmatch(path.name, "*.json") and path.suffix != ".npz":
+            path.unlink()
+    for path in copy.glob("data/**/replay_buffer.npz"):
+        path.unlink()
+    shutil.rmtree(copy / "runs/Pendulum-v1/random/bcq/seed_0")  # one cell's run deleted: it reruns
+    lines: list[str] = []
+    report = grid.run_grid(grid.GridSpec.from_dict(TINY_GRID), copy, workers=1, log=lines.append)
+    assert report.ok, report.summary()
+    assert sorted(report.completed) == ["data/Pendulum-v1/random/seed_0", "runs/Pendulum-v1/random/bcq/seed_0"]
+    assert report.skipped == ["runs/Pendulum-v1/random/offline_ddpg/seed_0"]
+    assert any("remake  data/Pendulum-v1/random/seed_0" in line and "replay_buffer.npz" in line for line in lines)
+    before = np.load(finished_grid / "data/Pendulum-v1/random/seed_0/dataset/replay_buffer.npz")
+    after = np.load(copy / "data/Pendulum-v1/random/seed_0/dataset/replay_buffer.npz")
+    np.testing.assert_array_equal(before["observations"], after["observations"])  # the same data, remade
+    again = grid.run_grid(grid.GridSpec.from_dict(TINY_GRID), copy, workers=1, log=lambda _: None)
+    assert again.completed == [] and len(again.skipped) == 3

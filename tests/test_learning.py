@@ -130,14 +130,16 @@ def true_value(model, batch: Batch, env_id: str) -> tuple[float, float]:
 
 @pytest.fixture(scope="module")
 def bcq(noisy_batch: Batch) -> BCQ:
-    return trained(BCQ, noisy_batch[0], NOISY_ENV, 1500)
+    # 3000 iterations: with the VAE's error in env units (the author's, InvertedPendulum's ±3 weighing it 9x), BCQ
+    # reached 93 at 1500 iterations and 1000 at 2250 and 3000 (seed 0); with the error in [-1, 1], 1000 at 1500.
+    return trained(BCQ, noisy_batch[0], NOISY_ENV, 3000)
 
 
 def test_bcq_outperforms_the_noisy_demonstrator_and_the_wrong_sign_does_not(noisy_batch: Batch, bcq: BCQ) -> None:
     """Figure 4: "BCQ ... is able to strongly outperform the performance of the noisy demonstrator"."""
     assert noisy_batch[2] < 30
     assert average_return(bcq, NOISY_ENV) >= 300  # 10x the batch; the controller itself reaches 1000
-    wrong_sign = trained(BCQ, noisy_batch[0], NOISY_ENV, 1500, sign=-1.0)
+    wrong_sign = trained(BCQ, noisy_batch[0], NOISY_ENV, 3000, sign=-1.0)
     assert average_return(wrong_sign, NOISY_ENV) <= 100
 
 

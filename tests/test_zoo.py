@@ -165,7 +165,7 @@ BASE = {"policy": "MlpPolicy", "n_timesteps": 100.0, "batch_size": 100}
         ({"policy_kwargs": {"phy": 0.1}}, "unknown key 'phy' for BCQPolicy.*did you mean 'phi'"),
         ({"policy_kwargs": {"net_arch": "big"}}, r"policy_kwargs\['net_arch'\]='big'"),
         ({"policy_kwargs": "dict(net_arch=__import__('os').getcwd())"}, "is not allowed"),
-        ({"policy": "CnnPolicy"}, "unknown policy 'CnnPolicy'"),
+        ({"policy": "MlpLstmPolicy"}, "unknown policy 'MlpLstmPolicy'"),
         ({"n_timesteps": "1e6"}, "write !!float 1e6"),
     ],
 )

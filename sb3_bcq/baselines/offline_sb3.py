@@ -22,7 +22,8 @@ from gymnasium import spaces
 from stable_baselines3 import DDPG, DQN, SAC, TD3
 from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.type_aliases import DictReplayBufferSamples, GymEnv, ReplayBufferSamples, Schedule
 from stable_baselines3.common.utils import FloatSchedule, polyak_update, update_learning_rate
 from stable_baselines3.common.vec_env import VecNormalize
 from stable_baselines3.dqn.policies import CnnPolicy as DQNCnnPolicy
@@ -40,6 +41,7 @@ from sb3_bcq.common.offline import (
     OfflineAlgorithm,
     check_offline_spaces,
 )
+from sb3_bcq.common.offline_arguments import optional_env
 
 DEFAULT_NET_ARCH = [400, 300]  # Figure 6
 DISCRETE_NET_ARCH = [256, 256]  # Discrete BCQ's (Fujimoto et al., 2019) non-Atari networks
@@ -56,7 +58,7 @@ class _DatasetSampler:
     def __init__(self, dataset: TensorDataset) -> None:
         self.dataset = dataset
 
-    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples | DictReplayBufferSamples:
         del env  # a VecNormalize env was refused by _training_data before SB3's train() ran
         return self.dataset.sample(batch_size)
 
@@ -103,7 +105,7 @@ class OfflineOffPolicyAlgorithm(OfflineAlgorithm):
         buffer, self.replay_buffer = self.replay_buffer, _DatasetSampler(dataset)
         try:
             # SB3's own train(), past OfflineAlgorithm's loop in the bases: these algorithms keep their update.
-            super(OfflineAlgorithm, self).train(gradient_steps, batch_size)  # type: ignore[misc]
+            super(OfflineAlgorithm, self).train(gradient_steps, batch_size)
         finally:
             self.replay_buffer = buffer
         self._check_finite(gradient_steps)
@@ -116,7 +118,7 @@ class OfflineOffPolicyAlgorithm(OfflineAlgorithm):
         # SB3's train() has already moved each loss to the host (.item()): checking them costs nothing.
         bad_values = [
             f"{key[len('train/') :]} ({value})"
-            for key, value in self.logger.name_to_value.items()  # type: ignore[attr-defined]
+            for key, value in self.logger.name_to_value.items()
             if key.startswith("train/") and isinstance(value, float | int | np.number) and not np.isfinite(value)
         ]
         if bad_values:
@@ -129,13 +131,13 @@ class OfflineOffPolicyAlgorithm(OfflineAlgorithm):
 
     def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
         if self.actor_learning_rate is None:
-            super()._update_learning_rate(optimizers)  # type: ignore[misc]
+            super()._update_learning_rate(optimizers)
             return
         optimizers = optimizers if isinstance(optimizers, list) else [optimizers]
         actor_optimizer = self.actor.optimizer
-        super()._update_learning_rate([opt for opt in optimizers if opt is not actor_optimizer])  # type: ignore[misc]
-        learning_rate = FloatSchedule(self.actor_learning_rate)(self._current_progress_remaining)  # type: ignore[attr-defined]
-        self.logger.record("train/actor_learning_rate", learning_rate)  # type: ignore[attr-defined]
+        super()._update_learning_rate([opt for opt in optimizers if opt is not actor_optimizer])
+        learning_rate = FloatSchedule(self.actor_learning_rate)(self._current_progress_remaining)
+        self.logger.record("train/actor_learning_rate", learning_rate)
         update_learning_rate(actor_optimizer, learning_rate)
 
 
@@ -165,18 +167,11 @@ _TAIL_PARAMS = """
 class OfflineDDPG(OfflineOffPolicyAlgorithm, DDPG):
     __doc__ = (
         """
-    The paper's DDPG baseline (Section 5): SB3's :class:`~stable_baselines3.DDPG` (one critic, no target policy
-    smoothing, no policy delay) trained from a fixed dataset with SB3's own update, Eq. 12's target included (a
-    time-limit end is not terminal). ``learn(total_timesteps)`` runs that many gradient steps and never steps the
-    env; ``train(gradient_steps, batch_size)`` may be called from outside on a buffer another agent is filling
-    (the concurrent setting).
-
-    ``"MlpPolicy"`` is the paper's DDPG (Appendix D, Figure 7; :class:`~sb3_bcq.baselines.paper_ddpg.PaperDDPGPolicy`):
-    the action enters the critic at its second layer, the critic has L2 weight 1e-2, the actor learns at 1e-4 and
-    the critic at Table 1's 1e-3, 400-300 networks, batch 100, τ 0.005: the behavioural DDPG's configuration and
-    ``zoo_configs/offline_ddpg.yml``'s. SB3's stock TD3/DDPG networks (the action at the critic's input, one
-    learning rate, no L2) are ``"SB3MlpPolicy"``. ``actor_learning_rate`` (a rate or a schedule) replaces the
-    paper policy's fixed 1e-4.
+    The DDPG baseline of Fujimoto, Meger & Precup (ICML 2019, Section 5): SB3's :class:`~stable_baselines3.DDPG`
+    trained from a fixed dataset with SB3's own update (Eq. 12's target; a time-limit end is not terminal).
+    ``learn(n)`` runs n gradient steps and never steps the env. ``"MlpPolicy"`` is the paper's DDPG (Appendix D,
+    Figure 7; :class:`~sb3_bcq.baselines.paper_ddpg.PaperDDPGPolicy`: the action enters the critic at its second
+    layer, critic L2 1e-2, actor learning rate 1e-4), ``"SB3MlpPolicy"`` SB3's stock network.
 """
         + _COMMON_PARAMS
         + _TAIL_PARAMS
@@ -219,7 +214,7 @@ class OfflineDDPG(OfflineOffPolicyAlgorithm, DDPG):
             policy_kwargs["actor_learning_rate"] = None
         super().__init__(
             policy=policy,
-            env=env,  # type: ignore[arg-type]
+            env=optional_env(env),
             learning_rate=learning_rate,
             batch_size=batch_size,
             tau=tau,
@@ -240,8 +235,9 @@ class OfflineDDPG(OfflineOffPolicyAlgorithm, DDPG):
 class OfflineTD3(OfflineOffPolicyAlgorithm, TD3):
     __doc__ = (
         """
-    SB3's :class:`~stable_baselines3.TD3` trained from a fixed dataset with SB3's own update (see
-    :class:`OfflineDDPG` for the offline semantics). Defaults are Table 1's, which are also TD3's paper values.
+    SB3's :class:`~stable_baselines3.TD3` (Fujimoto, van Hoof & Meger, ICML 2018) trained from a fixed dataset with
+    SB3's own update (see :class:`OfflineDDPG` for the offline semantics). Defaults are Table 1's of the BCQ paper,
+    which are also TD3's paper values.
 """
         + _COMMON_PARAMS
         + """
@@ -277,7 +273,7 @@ class OfflineTD3(OfflineOffPolicyAlgorithm, TD3):
         env = _made_env(env, verbose, type(self))
         super().__init__(
             policy=policy,
-            env=env,  # type: ignore[arg-type]
+            env=optional_env(env),
             learning_rate=learning_rate,
             batch_size=batch_size,
             tau=tau,
@@ -301,8 +297,8 @@ class OfflineTD3(OfflineOffPolicyAlgorithm, TD3):
 class OfflineSAC(OfflineOffPolicyAlgorithm, SAC):
     __doc__ = (
         """
-    SB3's :class:`~stable_baselines3.SAC` trained from a fixed dataset with SB3's own update (see
-    :class:`OfflineDDPG` for the offline semantics). For a fair comparison with the paper's baselines the
+    SB3's :class:`~stable_baselines3.SAC` (Haarnoja et al., ICML 2018) trained from a fixed dataset with SB3's own
+    update (see :class:`OfflineDDPG` for the offline semantics). For a fair comparison with the paper's baselines the
     defaults are Table 1's and Figure 6's (SB3's SAC defaults to learning rate 3e-4, batch 256, 256-256).
     As in SB3 with ``gradient_steps=1``, ``target_update_interval`` counts gradient steps inside one ``train()``
     call, so ``learn()`` updates the target after every gradient step.
@@ -341,7 +337,7 @@ class OfflineSAC(OfflineOffPolicyAlgorithm, SAC):
         env = _made_env(env, verbose, type(self))
         super().__init__(
             policy=policy,
-            env=env,  # type: ignore[arg-type]
+            env=optional_env(env),
             learning_rate=learning_rate,
             batch_size=batch_size,
             tau=tau,
@@ -364,7 +360,7 @@ class OfflineSAC(OfflineOffPolicyAlgorithm, SAC):
     def _setup_model(self) -> None:
         # SB3 reads "auto" from self.env, which an offline model built from a dataset alone does not have.
         if self.target_entropy == "auto":
-            self.target_entropy = -float(np.prod(self.action_space.shape))
+            self.target_entropy = -float(get_action_dim(self.action_space))
         super()._setup_model()
 
 
@@ -421,7 +417,7 @@ class OfflineDQN(OfflineOffPolicyAlgorithm, DQN):
         env = _made_env(env, verbose, type(self))
         super().__init__(
             policy=policy,
-            env=env,  # type: ignore[arg-type]
+            env=optional_env(env),
             learning_rate=learning_rate,
             batch_size=batch_size,
             tau=tau,

@@ -21,6 +21,8 @@ from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.td3.policies import TD3Policy
 from torch import nn
 
+from sb3_bcq.common.optim import make_optimizer
+
 PAPER_NET_ARCH = [400, 300]  # Figures 6 and 7
 
 
@@ -207,7 +209,7 @@ class PaperDDPGPolicy(TD3Policy):
         if weight_decay:
             kwargs["weight_decay"] = weight_decay
         initial = lr_schedule(1) if learning_rate is None else learning_rate
-        optimizer = self.optimizer_class(parameters, lr=initial, **kwargs)  # type: ignore[call-arg]
+        optimizer = make_optimizer(self.optimizer_class, parameters, initial, **kwargs)
         if learning_rate is not None:
             optimizer.register_step_pre_hook(_FixedLearningRate(learning_rate))
         return optimizer

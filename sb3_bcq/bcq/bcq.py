@@ -11,38 +11,41 @@ from typing import Any, ClassVar, Literal
 
 import torch as th
 import torch.nn.functional as F
+from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 
-from sb3_bcq.bcq.policies import VAE, BCQPolicy, MlpPolicy, Perturbation, ValueNetwork
+from sb3_bcq.bcq.policies import (
+    VAE,
+    BCQPolicy,
+    CnnPolicy,
+    MlpPolicy,
+    MultiInputPolicy,
+    Perturbation,
+    ValueNetwork,
+    observation_batch,
+    repeat_states,
+)
 from sb3_bcq.common.buffers import DatasetSource, TensorDataset
 from sb3_bcq.common.graphs import CapturedStep
 from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
+from sb3_bcq.common.offline_arguments import optional_env
 from sb3_bcq.common.utils import frozen
-from sb3_bcq.common.vae import check_vae_weights, vae_loss
+from sb3_bcq.common.vae import check_vae_weights, reconstruction_weights, vae_loss
 
 
 class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
-    """
-    Batch-Constrained deep Q-learning (Algorithm 1): a VAE generator G_ω of the dataset's actions, a perturbation
-    model ξ_φ, a critic Q_θ and a value network V_ψ with a soft-updated target V_ψ', trained from a fixed dataset.
+    r"""
+    Batch-Constrained deep Q-learning, Algorithm 1 of Fujimoto, Meger & Precup, "Off-Policy Deep Reinforcement
+    Learning without Exploration" (ICML 2019): a VAE generator :math:`G_\omega` of the dataset's actions, a
+    perturbation model :math:`\xi_\phi`, a critic :math:`Q_\theta` and a value network :math:`V_\psi` with a
+    soft-updated target, trained from a fixed dataset. ``learn(n)`` runs n gradient steps and never steps the env.
 
-    Offline: ``learn(total_timesteps)`` runs that many gradient steps on the dataset and never steps the env,
-    which only evaluation callbacks use. ``train(gradient_steps, batch_size)`` may also be called from outside on a
-    buffer that another agent is filling (the paper's concurrent setting).
-
-    ``variant="clipped_double_q"`` is the later BCQ that most users know from the author's public code and the D4RL
-    tables: two critics with target copies, a target perturbation model, no value network, and the critic target
-    y = r + γ max_i [λ min_j Q'_j(s', a_i) + (1 - λ) max_j Q'_j(s', a_i)] over n perturbed candidates a_i for s'
-    (λ = ``min_q_weight``), with τ updating both targets. Its VAE is 750-750 by default. Everything else (VAE loss,
-    perturbation objective, acting, saving) is shared.
-
-    Where Algorithm 1 and Eq. 11 differ: Algorithm 1 samples the n candidates at the next states s' but regresses
-    V_ψ(s) toward max_i Q_θ(s, a_i), scoring actions generated for s' at s. Eq. 11 samples, perturbs and scores at
-    the same states s. We follow Eq. 11 (``value_states="current"``): only then is the target the value of Eq. 9's
-    policy at the state V_ψ is trained on, with actions that are batch-constrained for that state. The other
-    consistent reading, Eq. 11 applied at s' (train V_ψ(s') on candidates for s'), is ``value_states="next"``.
+    ``variant="clipped_double_q"`` is the later BCQ of the author's public code (https://github.com/sfujim/BCQ) and
+    the D4RL tables: two critics with target copies, a target perturbation model, no value network. Its target, the
+    equations of each update and the deviations from the paper (Eq. 11 against Algorithm 1's line for
+    :math:`V_\psi`, ``value_states``) are on the documentation's BCQ page.
 
     :param policy: the policy (``"MlpPolicy"`` or a :class:`~sb3_bcq.bcq.policies.BCQPolicy` subclass)
     :param env: the env (or its id) the policy acts in; used for its spaces and by evaluation callbacks, never
@@ -51,23 +54,29 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         with ``save_replay_buffer``, a pickle-free ``.npz``, or a dataset folder. Never modified.
     :param learning_rate: Adam learning rate of every network (1e-3, Table 1); a schedule is accepted
     :param batch_size: mini-batch size N (100, Table 1)
-    :param tau: target value network update rate τ (0.005, Table 1)
-    :param gamma: discount factor γ (0.99, Table 1)
+    :param tau: target value network update rate :math:`\tau` (0.005, Table 1)
+    :param gamma: discount factor :math:`\gamma` (0.99, Table 1)
     :param n_value_samples: n, VAE samples per state in the value target of Eq. 11 (10, Appendix D)
-    :param kl_weight: λ of Eq. 15, the weight of the KL term (None: 1/J with J the latent dimension, Appendix D)
+    :param kl_weight: :math:`\lambda` of Eq. 15, the weight of the KL term (None: 1/J with J the latent dimension,
+        Appendix D)
     :param vae_reconstruction: the VAE's squared reconstruction error averaged (``"mean"``, the author's code) or
         summed (``"sum"``) over action dimensions; with A action dimensions the summed KL then weighs A/J or 1/J
         against the summed squared error (:func:`sb3_bcq.common.vae.vae_loss`)
-    :param value_states: where Eq. 11 is applied: ``"current"`` (states s, the equation) or ``"next"`` (states s')
+    :param vae_action_units: the units of the VAE's squared reconstruction error: ``"env"`` (the author's code,
+        which reconstructs actions in the env's units: each dimension's error weighed by its squared half-range,
+        4x on Pendulum's ±2, 1 on ±1 bounds) or ``"scaled"`` (in [-1, 1], this package's default before 0.2)
+    :param value_states: where Eq. 11 is applied: ``"current"`` (states s, the equation; Algorithm 1's line scores
+        candidates for s' at s) or ``"next"`` (states s')
     :param variant: ``"value"`` (Algorithm 1: critic, value network and its target; the default) or
         ``"clipped_double_q"`` (the later variant described above)
-    :param min_q_weight: λ of the later variant's target, the weight of the minimum over the two critics (0.75)
+    :param min_q_weight: :math:`\lambda` of the later variant's target, the weight of the minimum over the two
+        critics (0.75)
     :param cuda_graph: on a CUDA device, capture one iteration as a CUDA graph and replay it (fused Adam and a
         constant learning rate needed; see :mod:`sb3_bcq.common.graphs`). Off by default. On CUDA, losses are
         checked for finiteness on the device either way, and read when the logger dumps.
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
-    :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), ``phi`` (Φ = 0.05), ``latent_dim``
+    :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), ``phi`` (:math:`\Phi` = 0.05), ``latent_dim``
         (J = 2 × action dimension), ``latent_clip`` (0.5), ``n_action_samples`` (100), ``vae_weight_decay`` (0),
         see :class:`~sb3_bcq.bcq.policies.BCQPolicy`
     :param verbose: 0 silent, 1 training info, 2 debug
@@ -76,9 +85,14 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
     :param _init_setup_model: build the networks at construction (SB3's load passes False)
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
     # The paper acts with fresh latents at every step (Eq. 9); deterministic=True uses the fixed ones.
     paper_deterministic: ClassVar[bool] = False
+    action_space: spaces.Box
     policy: BCQPolicy
     vae: VAE
     actor: Perturbation
@@ -100,6 +114,7 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         n_value_samples: int = 10,
         kl_weight: float | None = None,
         vae_reconstruction: Literal["mean", "sum"] = "mean",
+        vae_action_units: Literal["env", "scaled"] = "env",
         value_states: Literal["current", "next"] = "current",
         variant: Literal["value", "clipped_double_q"] = "value",
         min_q_weight: float = 0.75,
@@ -114,7 +129,7 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
     ) -> None:
         super().__init__(
             policy,
-            env,  # type: ignore[arg-type]
+            optional_env(env),
             learning_rate,
             batch_size=batch_size,
             tau=tau,
@@ -129,19 +144,19 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         )
         if n_value_samples < 1:
             raise ValueError(f"n_value_samples must be positive, got {n_value_samples}")
-        check_vae_weights(kl_weight, vae_reconstruction)
+        check_vae_weights(kl_weight, vae_reconstruction, vae_action_units)
         if value_states not in ("current", "next"):
             raise ValueError(f"value_states must be 'current' or 'next', got {value_states!r}")
         if not 0.0 <= min_q_weight <= 1.0:
             raise ValueError(f"min_q_weight must lie in [0, 1], got {min_q_weight}")
-        self.policy_kwargs = {**self.policy_kwargs}  # the caller's dict stays theirs
-        if self.policy_kwargs.setdefault("variant", variant) != variant:
+        if self.policy_kwargs.get("variant", variant) != variant:
             raise ValueError(f"policy_kwargs variant={self.policy_kwargs['variant']!r} contradicts variant={variant!r}")
         self.variant = variant
         self.min_q_weight = min_q_weight
         self.n_value_samples = n_value_samples
         self.kl_weight = kl_weight
         self.vae_reconstruction = vae_reconstruction
+        self.vae_action_units = vae_action_units
         self.value_states = value_states
         if cuda_graph and self.device.type != "cuda":
             raise ValueError(f"cuda_graph=True needs a CUDA device, got {self.device}")
@@ -154,6 +169,7 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         self._create_aliases()
         if self.kl_weight is None:
             self.kl_weight = 1.0 / self.policy.latent_dim
+        self._reconstruction_weights = reconstruction_weights(self.action_space, self.vae_action_units, self.device)
         self._captured = None
         fused = all(opt.defaults.get("fused") for opt in self._optimizers)
         if self.cuda_graph and self.device.type != "cuda":
@@ -166,6 +182,9 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
                 raise ValueError("cuda_graph=True needs a constant learning rate: a captured step cannot change it")
         # On a GPU every host read of a loss waits for the device; the check moves to the device when it can.
         self._use_deferred_checks(self._optimizers if self.device.type == "cuda" and fused else None)
+
+    def _policy_arguments(self) -> dict[str, Any]:
+        return {"variant": self.variant}
 
     def _create_aliases(self) -> None:
         self.vae = self.policy.vae
@@ -188,74 +207,98 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         """
         The VAE objective of Eq. 13-16 (see :func:`sb3_bcq.common.vae.vae_loss`, which VAE-BC shares).
 
+        :param obs: the mini-batch's observations
+        :param actions: their actions, scaled to [-1, 1]
         :return: the loss, its reconstruction term and its KL term
         """
-        return vae_loss(self.vae, self.policy.features(obs), actions, self.kl_weight, self.vae_reconstruction)
+        assert self.kl_weight is not None  # set by _setup_model
+        features = self.policy.network_features(obs, self.vae)
+        return vae_loss(
+            self.vae, features, actions, self.kl_weight, self.vae_reconstruction, self._reconstruction_weights
+        )
 
     def next_state_value(self, next_obs: th.Tensor) -> th.Tensor:
-        """
-        The bootstrap value of s' in the critic's target: V_ψ'(s') (Section 4.2), or for the later variant
-        max_i [λ min_j Q'_j(s', a_i) + (1 - λ) max_j Q'_j(s', a_i)], a_i = ξ_φ'(s', ã_i), ã_i ~ G_ω(s'), i = 1..n.
+        r"""
+        The bootstrap value of s' in the critic's target: :math:`V_{\psi'}(s')` (Section 4.2), or for the later
+        variant :math:`\max_i [\lambda \min_j Q_{\theta'_j}(s', a_i) + (1 - \lambda) \max_j Q_{\theta'_j}(s', a_i)]`,
+        :math:`a_i = \xi_{\phi'}(s', \tilde a_i)`, :math:`\tilde a_i \sim G_\omega(s')`, i = 1..n.
 
-        :param next_obs: (N, *obs_shape)
+        :param next_obs: ``(N, *obs_shape)``
         :return: (N, 1), without gradient
         """
         with th.no_grad():
             if self.variant == "value":
-                return self.value_target(self.policy.features(next_obs))
-            batch, n = next_obs.shape[0], self.n_value_samples
+                assert self.value_target is not None  # the Algorithm 1 variant builds V_ψ'
+                return self.value_target(self.policy.network_features(next_obs, self.value_target))
+            assert self.actor_target is not None and self.critic_target is not None  # the later variant's targets
+            batch, n = observation_batch(next_obs), self.n_value_samples
             # (N, *obs_shape) -> (N * n, *obs_shape), the n copies of a state adjacent
-            states = next_obs.repeat_interleave(n, dim=0)
-            features = self.policy.features(states)
-            candidates = self.actor_target(features, self.vae.decode(features))
+            states = repeat_states(next_obs, n)
+            sampled = self.vae.decode(self.policy.network_features(states, self.vae))
+            candidates = self.actor_target(self.policy.network_features(states, self.actor_target), sampled)
             q = th.cat(self.critic_target(states, candidates), dim=1)  # (N * n, 2)
             soft_min = self.min_q_weight * q.min(dim=1).values + (1 - self.min_q_weight) * q.max(dim=1).values
             return soft_min.view(batch, n).max(dim=1, keepdim=True).values
 
     def critic_loss(self, data: ReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
-        """
-        The critic update of Algorithm 1: minimise (y - Q_θ(s, a))² with y = r + γ V_ψ'(s'), and y = r at
-        terminal s' (Eq. 12; a time-limit end is not terminal, Appendix D). The later variant regresses both of
-        its critics toward its own y (:meth:`next_state_value`).
+        r"""
+        The critic update of Algorithm 1: minimise :math:`(y - Q_\theta(s, a))^2` with
+        :math:`y = r + \gamma V_{\psi'}(s')`, and y = r at terminal s' (Eq. 12; a time-limit end is not terminal,
+        Appendix D). The later variant regresses both of its critics toward its own y (:meth:`next_state_value`).
 
-        :return: the loss and Q_θ(s, a) of the first critic
+        :param data: the mini-batch
+        :return: the loss and :math:`Q_\theta(s, a)` of the first critic
         """
         target = data.rewards + (1.0 - data.dones) * self.gamma * self.next_state_value(data.next_observations)
         q_values = self.critic(data.observations, data.actions)
-        return sum(F.mse_loss(q, target) for q in q_values), q_values[0]  # type: ignore[return-value]
+        losses = [F.mse_loss(q, target) for q in q_values]
+        return sum(losses[1:], losses[0]), q_values[0]
 
     def perturbation_loss(self, obs: th.Tensor) -> th.Tensor:
+        r"""
+        Eq. 10: :math:`\phi = \operatorname{argmax}_\phi \sum Q_\theta(s, a + \xi_\phi(s, a, \Phi))`,
+        :math:`a \sim G_\omega(s)`, by the deterministic policy gradient; the loss is its negative mean. Only
+        :math:`\phi` is stepped with it.
+
+        :param obs: the mini-batch's observations
+        :return: the loss
         """
-        Eq. 10: φ = argmax Σ Q_θ(s, a + ξ_φ(s, a, Φ)), a ~ G_ω(s), by the deterministic policy gradient; the loss is
-        its negative mean. Only φ is stepped with it.
-        """
-        features = self.policy.features(obs)
         with th.no_grad():
-            sampled = self.vae.decode(features)  # a ~ G_ω(s), prior latent clipped (Appendix D)
+            # a ~ G_ω(s), prior latent clipped (Appendix D)
+            sampled = self.vae.decode(self.policy.network_features(obs, self.vae))
+        actions = self.actor(self.policy.network_features(obs, self.actor), sampled)
         with frozen(self.critic):  # the gradient reaches φ through Q_θ, whose own weight gradients are not needed
-            return -self.policy.q_value(obs, self.actor(features, sampled)).mean()
+            return -self.policy.q_value(obs, actions).mean()
 
     def value_loss(self, obs: th.Tensor) -> th.Tensor:
+        r"""
+        Eq. 11: regress :math:`V_\psi(s)` toward :math:`\max_i Q_\theta(s, a_i + \xi_\phi(s, a_i, \Phi))`,
+        :math:`a_i \sim G_\omega(s)`, i = 1..n. The n candidates of all states go through the networks in one
+        batch of N·n rows (Appendix D).
+
+        :param obs: the states s (or s' with ``value_states="next"``)
+        :return: the loss
         """
-        Eq. 11: regress V_ψ(s) toward max_i Q_θ(s, a_i + ξ_φ(s, a_i, Φ)), a_i ~ G_ω(s), i = 1..n.
-        The n candidates of all states go through the networks in one batch of N·n rows (Appendix D).
-        """
-        batch, n = obs.shape[0], self.n_value_samples
+        assert self.value is not None  # the Algorithm 1 variant builds V_ψ
+        batch, n = observation_batch(obs), self.n_value_samples
         with th.no_grad():
             # (N, *obs_shape) -> (N * n, *obs_shape), the n copies of a state adjacent
-            states = obs.repeat_interleave(n, dim=0)
-            features = self.policy.features(states)
-            candidates = self.actor(features, self.vae.decode(features))
+            states = repeat_states(obs, n)
+            sampled = self.vae.decode(self.policy.network_features(states, self.vae))
+            candidates = self.actor(self.policy.network_features(states, self.actor), sampled)
             target = self.policy.q_value(states, candidates).view(batch, n).max(dim=1, keepdim=True).values
-        return F.mse_loss(self.value(self.policy.features(obs)), target)
+        return F.mse_loss(self.value(self.policy.network_features(obs, self.value)), target)
 
     def update_target(self) -> None:
-        """Algorithm 1's last line: ψ' ← τ ψ + (1 - τ) ψ' (the later variant: θ'_j and φ' likewise)."""
+        r"""Algorithm 1's last line: :math:`\psi' \leftarrow \tau \psi + (1 - \tau) \psi'` (the later variant:
+        :math:`\theta'_j` and :math:`\phi'` likewise)."""
         if self.variant == "value":
-            self._polyak(self.value.parameters(), self.value_target.parameters(), self.tau)
+            assert self.value is not None and self.value_target is not None
+            self._polyak(self.value, self.value_target, self.tau)
         else:
-            self._polyak(self.critic.parameters(), self.critic_target.parameters(), self.tau)
-            self._polyak(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+            assert self.critic_target is not None and self.actor_target is not None
+            self._polyak(self.critic, self.critic_target, self.tau)
+            self._polyak(self.actor, self.actor_target, self.tau)
 
     def _train_step(self, data: ReplayBufferSamples) -> dict[str, th.Tensor]:
         """
@@ -294,6 +337,7 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         if self.variant == "value":
             value_states = data.observations if self.value_states == "current" else data.next_observations
             losses["value_loss"] = self.value_loss(value_states)
+            assert self.value is not None
             self._optimize("value_loss", self.value.optimizer, losses["value_loss"])
 
         self.update_target()
@@ -312,11 +356,12 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
             elif self._captured is None:
                 self._captured = CapturedStep(self._stacked_step, dataset, batch_size, self._optimizers)
             if self.cuda_graph:
-                return self._captured  # type: ignore[return-value]
+                return self._captured
         return super()._step_runner(dataset, batch_size)
 
     def _excluded_save_params(self) -> list[str]:
         networks = ["vae", "actor", "critic", "value", "value_target", "actor_target", "critic_target", "_captured"]
+        networks.append("_reconstruction_weights")  # rebuilt from the action space at load
         return [*super()._excluded_save_params(), *networks]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

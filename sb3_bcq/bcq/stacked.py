@@ -42,6 +42,7 @@ _SHARED_SETTINGS = (
     "n_value_samples",
     "kl_weight",
     "vae_reconstruction",
+    "vae_action_units",
     "value_states",
     "min_q_weight",
     "device",
@@ -80,7 +81,8 @@ class _Losses(nn.Module):
                 raise RuntimeError(f"StackedBCQ: {name} drew noise it was not given (rows={batch}): update the plan")
             return draws.pop(0)
 
-        vae.noise = pre_drawn  # an instance attribute that hides the method for this call
+        # An instance attribute that hides the method for this call (mypy refuses assigning to a method).
+        vae.noise = pre_drawn  # type: ignore[method-assign]
         try:
             result = getattr(self.algorithm, name)(*args)
         finally:

@@ -1,10 +1,11 @@
 """Loading, checking and sampling the fixed datasets that offline algorithms train from.
 
-A dataset is an SB3 :class:`~stable_baselines3.common.buffers.ReplayBuffer`: observations stored raw, actions
-scaled to [-1, 1] (SB3's ``policy.scale_action``) for a Box action space and stored as indices in [0, n) for a
-Discrete one, ``timeouts`` marking time-limit ends that are not terminal.
-It can live in memory, in SB3's pickle (``save_replay_buffer``), in a pickle-free ``.npz`` file, or in a dataset
-folder holding ``replay_buffer.pkl`` and/or ``replay_buffer.npz``.
+A dataset is an SB3 :class:`~stable_baselines3.common.buffers.ReplayBuffer`: observations stored raw (Box, images
+included, Discrete, MultiDiscrete or MultiBinary; a ``DictReplayBuffer`` for a Dict of those,
+:mod:`sb3_bcq.common.observations`), actions scaled to [-1, 1] (SB3's ``policy.scale_action``) for a Box action
+space and stored as indices in [0, n) for a Discrete one, ``timeouts`` marking time-limit ends that are not
+terminal. It can live in memory, in SB3's pickle (``save_replay_buffer``), in a pickle-free ``.npz`` file
+(:mod:`sb3_bcq.common.npz`), or in a dataset folder holding ``replay_buffer.pkl`` and/or ``replay_buffer.npz``.
 
 Loading a pickle runs whatever code the pickle names: only load ``.pkl`` files you trust. The ``.npz`` format is
 read with ``allow_pickle=False`` and is the one to use for data from elsewhere; a folder is read from its ``.npz``
@@ -18,27 +19,35 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import zipfile
-import zlib
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.save_util import load_from_pkl
-from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.type_aliases import DictReplayBufferSamples, ReplayBufferSamples
 
 from sb3_bcq.common.errors import DatasetError
-from sb3_bcq.common.files import savez
 from sb3_bcq.common.minari_source import MINARI_PREFIX, minari_buffer, read_minari
+
+# The .npz format lives in common/npz.py; its names stay importable from here, where the readers always were.
+from sb3_bcq.common.npz import NPZ_FORMAT as NPZ_FORMAT
+from sb3_bcq.common.npz import NPZ_FORMAT_VERSION as NPZ_FORMAT_VERSION
+from sb3_bcq.common.npz import load_npz
+from sb3_bcq.common.npz import save_npz as save_npz
+from sb3_bcq.common.observations import (
+    buffer_array,
+    buffer_shape,
+    field_key,
+    observation_fields,
+    observation_range_problem,
+)
 
 PICKLE_NAME = "replay_buffer.pkl"
 NPZ_NAME = "replay_buffer.npz"
 PROVENANCE_NAME = "provenance.json"  # a dataset folder's record of where its data came from (sb3_bcq.datasets.io)
-NPZ_FORMAT = "sb3_bcq.replay_buffer"
-NPZ_FORMAT_VERSION = 1
 # What a dataset path may name, for errors.
 ACCEPTED_DATASETS = (
     "a .npz file (pickle-free, written by sb3_bcq), a .pkl file (SB3's save_replay_buffer pickle) or a dataset folder "
@@ -201,11 +210,19 @@ def n_transitions(buffer: ReplayBuffer) -> int:
 def _fields(buffer: ReplayBuffer, start: int = 0, stop: int | None = None) -> dict[str, np.ndarray]:
     """
     Buffer rows ``[start, stop)`` (default: every filled row), flattened over env columns:
-    (rows, n_envs, ...) -> (rows * n_envs, ...).
+    (rows, n_envs, ...) -> (rows * n_envs, ...); a Dict space's observations by field, ``observations.<key>``.
     """
     stop = (buffer.buffer_size if buffer.full else buffer.pos) if stop is None else stop
-    names = ("observations", "actions", "next_observations", "rewards", "dones", "timeouts")
-    out = {name: getattr(buffer, name)[start:stop] for name in names}
+    space = buffer.observation_space
+    names = (
+        *observation_fields(space, "observations"),
+        "actions",
+        *observation_fields(space, "next_observations"),
+        "rewards",
+        "dones",
+        "timeouts",
+    )
+    out = {name: buffer_array(buffer, name)[start:stop] for name in names}
     return {key: value.reshape((stop - start) * buffer.n_envs, *value.shape[2:]) for key, value in out.items()}
 
 
@@ -216,15 +233,16 @@ def check_buffer_spaces(
     recorded_env: str | None = None,
 ) -> None:
     """
-    Check that a buffer can feed a model with these spaces: a plain ``ReplayBuffer`` with matching shapes.
+    Check that a buffer can feed a model with these spaces: an SB3 ``ReplayBuffer`` (a ``DictReplayBuffer`` for a
+    Dict observation space) with the model's kinds of space, shapes and sizes.
 
     :param buffer: the dataset
     :param observation_space: the model's (env's) observation space
     :param action_space: the model's (env's) action space
     :param recorded_env: the env the dataset's provenance says it was recorded in, named in a mismatch's error
     """
-    if isinstance(buffer, DictReplayBuffer) or not isinstance(buffer, ReplayBuffer):
-        raise DatasetError(f"a dataset must be a flat SB3 ReplayBuffer, got {type(buffer).__name__}")
+    if not isinstance(buffer, ReplayBuffer):
+        raise DatasetError(f"a dataset must be an SB3 ReplayBuffer (or DictReplayBuffer), got {type(buffer).__name__}")
     if buffer.optimize_memory_usage:
         raise DatasetError(
             "buffers made with optimize_memory_usage=True cannot be datasets: their newest transition has no next "
@@ -238,21 +256,52 @@ def check_buffer_spaces(
 
 def _space_mismatch(buffer: ReplayBuffer, observation_space: spaces.Space, action_space: spaces.Space) -> str | None:
     """:return: how a buffer's spaces differ from a model's, or None when they fit"""
-    obs_shape, act_shape = tuple(buffer.obs_shape), (buffer.action_dim,)
-    if isinstance(action_space, spaces.Discrete) != isinstance(buffer.action_space, spaces.Discrete) or (
-        isinstance(action_space, spaces.Discrete) and action_space.n != buffer.action_space.n
+    act_shape, env_shape = (buffer.action_dim,), tuple(action_space.shape or ())
+    ours = buffer.action_space
+    if isinstance(action_space, spaces.Discrete) != isinstance(ours, spaces.Discrete) or (
+        isinstance(action_space, spaces.Discrete) and isinstance(ours, spaces.Discrete) and action_space.n != ours.n
     ):
         # A Box(1,) buffer and a Discrete model have the same action shape: compare the kinds too.
         return f"dataset actions are of {buffer.action_space} but the env's action space is {action_space}"
-    if obs_shape != tuple(observation_space.shape):
-        return (
-            f"dataset observations have shape {obs_shape} but the env's observation space has shape "
-            f"{tuple(observation_space.shape)}"
-        )
-    if act_shape != (int(np.prod(action_space.shape)),):
-        return (
-            f"dataset actions have shape {act_shape} but the env's action space has shape {tuple(action_space.shape)}"
-        )
+    problem = _observation_mismatch(buffer.observation_space, observation_space)
+    if problem is not None:
+        return problem
+    if act_shape != (int(np.prod(env_shape)),):
+        return f"dataset actions have shape {act_shape} but the env's action space has shape {env_shape}"
+    return None
+
+
+def _same_kind(ours: spaces.Space, theirs: spaces.Space) -> bool:
+    """Whether two flat observation spaces encode alike (a Box's shape is compared apart, to name both)."""
+    if type(ours) is not type(theirs):
+        return False
+    if isinstance(ours, spaces.Discrete) and isinstance(theirs, spaces.Discrete):
+        return (int(ours.n), int(ours.start)) == (int(theirs.n), int(theirs.start))
+    if isinstance(ours, spaces.MultiDiscrete) and isinstance(theirs, spaces.MultiDiscrete):
+        return np.array_equal(ours.nvec, theirs.nvec) and np.array_equal(ours.start, theirs.start)
+    return isinstance(ours, spaces.Box) or ours.shape == theirs.shape  # MultiBinary
+
+
+def _observation_mismatch(ours: spaces.Space, theirs: spaces.Space, field: str = "observations") -> str | None:
+    """:return: how a dataset's observation space (``ours``) differs from the env's, or None when they fit"""
+    key = field_key(field)
+    at = "" if key is None else f" at key {key!r}"
+    if isinstance(ours, spaces.Dict) and isinstance(theirs, spaces.Dict):
+        if set(ours.spaces) != set(theirs.spaces):
+            return (
+                f"dataset observations have the keys {sorted(ours.spaces)} but the env's observation space has the "
+                f"keys {sorted(theirs.spaces)} (dataset: {ours}, env: {theirs})"
+            )
+        for name, subspace in ours.spaces.items():
+            problem = _observation_mismatch(subspace, theirs.spaces[name], f"{field}.{name}")
+            if problem is not None:
+                return problem
+        return None
+    if not _same_kind(ours, theirs):
+        env = f"is {theirs}" if key is None else f"has {theirs}{at}"
+        return f"dataset {field} are of {ours} but the env's observation space {env}"
+    if isinstance(ours, spaces.Box) and isinstance(theirs, spaces.Box) and ours.shape != theirs.shape:
+        return f"dataset {field} have shape {ours.shape} but the env's observation space has shape {theirs.shape}{at}"
     return None
 
 
@@ -284,6 +333,7 @@ def _bounds(values: np.ndarray) -> str:
 def check_buffer_data(buffer: ReplayBuffer, batch_size: int | None = None) -> None:
     """
     Check that a buffer holds trainable data: not empty, at least ``batch_size`` transitions, every value finite,
+    observations that their space holds (Discrete, MultiDiscrete: whole numbers in [0, n); MultiBinary: 0 or 1),
     actions inside SB3's scaled range [-1, 1] (a Discrete action space: whole numbers in [0, n)).
 
     :param buffer: the dataset
@@ -294,11 +344,19 @@ def check_buffer_data(buffer: ReplayBuffer, batch_size: int | None = None) -> No
         raise DatasetError("the dataset is empty: it holds no transitions")
     if batch_size is not None and batch_size > size:
         raise DatasetError(f"batch_size={batch_size} is larger than the dataset ({size} transitions)")
-    for name, values in _fields(buffer).items():
+    fields = _fields(buffer)
+    for name, values in fields.items():
+        if np.issubdtype(values.dtype, np.integer) or values.dtype == np.bool_:
+            continue  # integers are finite (and an image's isfinite would cost a boolean copy of it)
         bad = int(np.size(values) - np.count_nonzero(np.isfinite(values)))
         if bad:
             raise DatasetError(f"the dataset's {name} hold {bad} non-finite values (NaN or inf)")
-    actions = _fields(buffer)["actions"]
+    for prefix in ("observations", "next_observations"):
+        for name, space in observation_fields(buffer.observation_space, prefix).items():
+            problem = observation_range_problem(name, fields[name], space)
+            if problem is not None:
+                raise DatasetError(f"the dataset's {problem}")
+    actions = fields["actions"]
     if isinstance(buffer.action_space, spaces.Discrete):
         _check_discrete_actions(actions, buffer.action_space)
         return
@@ -321,6 +379,38 @@ def _check_discrete_actions(actions: np.ndarray, action_space: spaces.Discrete) 
         )
 
 
+@dataclass(frozen=True)
+class _ObservationPart:
+    """
+    One observation array of a buffer as a :class:`TensorDataset` packs it.
+
+    :param field: its field (``observations``, or ``observations.<key>`` for a Dict space)
+    :param shape: SB3's shape of one observation (``get_obs_shape``: (1,) for a Discrete space)
+    :param compact: kept in its own bytes (uint8 images, int8 MultiBinary) rather than as float32 columns
+    """
+
+    field: str
+    shape: tuple[int, ...]
+    compact: bool
+
+    @property
+    def key(self) -> str | None:
+        return field_key(self.field)
+
+    @property
+    def dim(self) -> int:
+        return int(np.prod(self.shape))
+
+
+def _observation_parts(buffer: ReplayBuffer) -> list[_ObservationPart]:
+    parts = []
+    for field, space in observation_fields(buffer.observation_space).items():
+        dtype = buffer_array(buffer, field).dtype
+        compact = dtype.itemsize == 1 and (np.issubdtype(dtype, np.integer) or dtype == np.bool_)
+        parts.append(_ObservationPart(field, buffer_shape(space), bool(compact)))
+    return parts
+
+
 class TensorDataset:
     """
     A buffer's transitions held as one contiguous tensor on the training device, sampled with a torch generator.
@@ -329,6 +419,13 @@ class TensorDataset:
     numpy indexing and host-to-device copies; ``done`` already excludes time-limit ends (Appendix D). A buffer that
     another agent is filling is followed: each sync appends the rows added since the last one (all rows are
     re-read once the buffer wraps around and starts overwriting).
+
+    Observations come out as float32 tensors of the raw values, in SB3's shapes, for the policy's
+    ``preprocess_obs`` (which divides images by 255 and one-hot encodes Discrete and MultiDiscrete values); a Dict
+    space's as one tensor per key, in SB3's ``DictReplayBufferSamples``. Its keys take their places in ``obs`` and
+    ``next_obs`` one after the other. Observations of one byte each (uint8 images, int8 MultiBinary) are packed
+    apart, in ``compact`` (``obs | next_obs`` of their dtype), and cast when gathered: a float32 copy of an image
+    dataset would take four times its size.
 
     :param buffer: the dataset (never written to)
     :param device: the training device
@@ -339,13 +436,28 @@ class TensorDataset:
         self.buffer = buffer
         self.device = device
         self.generator = generator
-        self.obs_shape = tuple(buffer.obs_shape)
-        self.obs_dim = int(np.prod(self.obs_shape))
+        self.dict_observations = isinstance(buffer.observation_space, spaces.Dict)
+        shape: Any = buffer.obs_shape  # SB3's: a dict of shapes for a DictReplayBuffer
+        self.obs_shape: Any = dict(shape) if self.dict_observations else tuple(shape)
+        self._parts = _observation_parts(buffer)
+        self._float_parts = [part for part in self._parts if not part.compact]
+        self._compact_parts = [part for part in self._parts if part.compact]
+        self.obs_dim = sum(part.dim for part in self._float_parts)  # an observation's float32 columns in ``data``
         self.action_dim = int(buffer.action_dim)
+        # One flat observation in float32 columns: the gather of the Box datasets the paper trains on.
+        self._flat = not self.dict_observations and not self._compact_parts
         self._version: tuple[int, bool] | None = None
         self._synced_rows = 0  # buffer rows (each n_envs transitions) already packed
         self._storage = th.empty((0, 2 * self.obs_dim + self.action_dim + 2), device=device)
         self.data = self._storage
+        self._compact_dtype: np.dtype | None = None
+        self._compact_storage: th.Tensor | None = None
+        if self._compact_parts:
+            dtypes = [buffer_array(buffer, part.field).dtype for part in self._compact_parts]
+            self._compact_dtype = np.result_type(*dtypes)  # uint8, int8, bool (int16 for uint8 and int8)
+            columns = 2 * sum(part.dim for part in self._compact_parts)
+            self._compact_storage = th.from_numpy(np.empty((0, columns), self._compact_dtype)).to(device)
+        self.compact = self._compact_storage
         self.sync()
 
     def __len__(self) -> int:
@@ -366,13 +478,18 @@ class TensorDataset:
         n = self.buffer.n_envs
         if appended:
             self._reserve(rows * n)
-            self._storage[self._synced_rows * n : rows * n] = th.from_numpy(self._pack(self._synced_rows, rows)).to(
-                self.device
-            )
+            packed, compact = self._pack(self._synced_rows, rows)
+            self._storage[self._synced_rows * n : rows * n] = th.from_numpy(packed).to(self.device)
+            if compact is not None and self._compact_storage is not None:
+                self._compact_storage[self._synced_rows * n : rows * n] = th.from_numpy(compact).to(self.device)
         else:
             # The packed rows become the storage: on the CPU, no second copy of the dataset is made.
-            self._storage = th.from_numpy(self._pack(0, rows)).to(self.device)
+            packed, compact = self._pack(0, rows)
+            self._storage = th.from_numpy(packed).to(self.device)
+            if compact is not None:
+                self._compact_storage = th.from_numpy(compact).to(self.device)
         self.data = self._storage[: rows * n]
+        self.compact = None if self._compact_storage is None else self._compact_storage[: rows * n]
         self._synced_rows, self._version = rows, (pos, full)
 
     def _reserve(self, size: int) -> None:
@@ -383,8 +500,13 @@ class TensorDataset:
         storage = th.empty((capacity, self._storage.shape[1]), device=self.device)
         storage[: self._storage.shape[0]] = self._storage
         self._storage = storage
+        if self._compact_storage is not None:
+            compact = self._compact_storage.new_empty((capacity, self._compact_storage.shape[1]))
+            compact[: self._compact_storage.shape[0]] = self._compact_storage
+            self._compact_storage = compact
 
-    def _pack(self, start: int, stop: int) -> np.ndarray:
+    def _pack(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """Rows ``[start, stop)`` packed: the float32 rows of ``data``, and those of ``compact`` (None: none)."""
         fields = _fields(self.buffer, start, stop)
         size = fields["rewards"].shape[0]
         # Time-limit ends bootstrap like any other step; only real terminal states cut the target (Eq. 12).
@@ -392,26 +514,28 @@ class TensorDataset:
             fields["dones"] * (1.0 - fields["timeouts"]) if self.buffer.handle_timeout_termination else fields["dones"]
         )
         columns = [
-            fields["observations"].reshape(size, self.obs_dim),
+            *(fields[part.field].reshape(size, part.dim) for part in self._float_parts),
             fields["actions"].reshape(size, self.action_dim),
-            fields["next_observations"].reshape(size, self.obs_dim),
+            *(fields[f"next_{part.field}"].reshape(size, part.dim) for part in self._float_parts),
             fields["rewards"].reshape(size, 1),
             dones.reshape(size, 1),
         ]
-        # Each column is cast into its place: no float32 copy of a whole column is held beside the packed rows.
-        packed = np.empty((size, self._storage.shape[1]), dtype=np.float32)
-        offset = 0
-        for column in columns:
-            packed[:, offset : offset + column.shape[1]] = column
-            offset += column.shape[1]
-        return packed
+        packed = _packed(columns, size, self._storage.shape[1], np.dtype(np.float32))
+        if self._compact_storage is None or self._compact_dtype is None:
+            return packed, None
+        compact_columns = [
+            *(fields[part.field].reshape(size, part.dim) for part in self._compact_parts),
+            *(fields[f"next_{part.field}"].reshape(size, part.dim) for part in self._compact_parts),
+        ]
+        return packed, _packed(compact_columns, size, self._compact_storage.shape[1], self._compact_dtype)
 
-    def sample(self, batch_size: int) -> ReplayBufferSamples:
+    def sample(self, batch_size: int) -> ReplayBufferSamples | DictReplayBufferSamples:
         """
         Draw a mini-batch uniformly with replacement.
 
         :param batch_size: number of transitions
-        :return: SB3's ``ReplayBufferSamples`` (rewards and dones of shape (batch_size, 1))
+        :return: SB3's ``ReplayBufferSamples`` (``DictReplayBufferSamples`` for a Dict observation space; rewards and
+            dones of shape (batch_size, 1))
         """
         return self.gather(self.draw(batch_size))
 
@@ -427,169 +551,52 @@ class TensorDataset:
             raise DatasetError("the dataset is empty: it holds no transitions")
         return th.randint(0, len(self), (batch_size,), device=self.device, generator=self.generator, out=out)
 
-    def gather(self, index: th.Tensor) -> ReplayBufferSamples:
+    def gather(self, index: th.Tensor) -> ReplayBufferSamples | DictReplayBufferSamples:
         """
         The transitions at ``index``.
 
         :param index: (batch_size,) int64 row indices on the device
-        :return: SB3's ``ReplayBufferSamples`` (rewards and dones of shape (batch_size, 1))
+        :return: SB3's ``ReplayBufferSamples`` (``DictReplayBufferSamples`` for a Dict observation space; rewards and
+            dones of shape (batch_size, 1))
         """
         batch_size = index.shape[0]
-        obs, actions, next_obs, rewards, dones = th.split(
-            self.data[index], [self.obs_dim, self.action_dim, self.obs_dim, 1, 1], dim=1
-        )
-        return ReplayBufferSamples(
-            observations=obs.view(batch_size, *self.obs_shape),
-            actions=actions,
-            next_observations=next_obs.view(batch_size, *self.obs_shape),
-            dones=dones,
-            rewards=rewards,
-        )
-
-
-def _space_arrays(prefix: str, space: spaces.Box | spaces.Discrete) -> dict[str, np.ndarray]:
-    if isinstance(space, spaces.Discrete):
-        return {f"{prefix}_n": np.asarray(space.n), f"{prefix}_start": np.asarray(space.start)}
-    return {f"{prefix}_low": np.asarray(space.low), f"{prefix}_high": np.asarray(space.high)}
-
-
-def save_npz(buffer: ReplayBuffer, path: str | os.PathLike, extras: dict[str, np.ndarray] | None = None) -> None:
-    """
-    Write a buffer as a pickle-free ``.npz`` (arrays plus a JSON header), atomically: a temporary file is written
-    and renamed, so an interrupted save never leaves a file that looks complete.
-
-    :param buffer: the buffer (a Box observation space, a Box or Discrete action space)
-    :param path: the ``.npz`` path
-    :param extras: further per-transition arrays to store beside the buffer's, keyed by name
-    """
-    if not isinstance(buffer.observation_space, spaces.Box) or not isinstance(
-        buffer.action_space, spaces.Box | spaces.Discrete
-    ):
-        raise DatasetError(
-            "the .npz format holds buffers with a Box observation space and a Box or Discrete action space"
-        )
-    if buffer.optimize_memory_usage:
-        raise DatasetError("buffers made with optimize_memory_usage=True cannot be saved as datasets")
-    rows = buffer.buffer_size if buffer.full else buffer.pos
-    header = {
-        "format": NPZ_FORMAT,
-        "version": NPZ_FORMAT_VERSION,
-        "buffer_size": int(buffer.buffer_size),
-        "n_envs": int(buffer.n_envs),
-        "pos": int(buffer.pos),
-        "full": bool(buffer.full),
-        "handle_timeout_termination": bool(buffer.handle_timeout_termination),
-        "observation_dtype": np.dtype(buffer.observation_space.dtype).str,
-        "action_dtype": np.dtype(buffer.action_space.dtype).str,
-        "action_space": type(buffer.action_space).__name__,
-        "extras": sorted(extras or {}),
-    }
-    arrays: dict[str, Any] = {
-        "header": np.array(json.dumps(header)),
-        "observations": buffer.observations[:rows],
-        "next_observations": buffer.next_observations[:rows],
-        "actions": buffer.actions[:rows],
-        "rewards": buffer.rewards[:rows],
-        "dones": buffer.dones[:rows],
-        "timeouts": buffer.timeouts[:rows],
-        **_space_arrays("observation", buffer.observation_space),
-        **_space_arrays("action", buffer.action_space),
-    }
-    for name, value in (extras or {}).items():
-        arrays[f"extra_{name}"] = np.asarray(value)
-    savez(path, **arrays)
-
-
-def load_npz(path: str | os.PathLike, with_extras: bool = False) -> Any:
-    """
-    Read a buffer written by :func:`save_npz`, without unpickling anything.
-
-    :param path: the ``.npz`` path
-    :param with_extras: also return the extra per-transition arrays
-    :return: the buffer, or ``(buffer, extras)`` when ``with_extras``
-    :raises DatasetError: not a ``.npz`` of this format, damaged (truncated, a member that fails its CRC), missing
-        arrays, arrays of the wrong shape, or another format version
-    """
-    path = pathlib.Path(path)
-    try:
-        data = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
-        # np.load names neither the file nor the kind: a truncated archive is "File is not a zip file".
-        raise DatasetError(
-            f"{str(path)!r} is not a readable .npz archive (truncated, or another kind of file: {error})"
-        ) from None
-    if not isinstance(data, np.lib.npyio.NpzFile):
-        raise DatasetError(f"{str(path)!r} holds a single .npy array, not an sb3_bcq replay buffer (.npz archive)")
-    with data:
-        try:
-            return _read_npz(path, data, with_extras)
-        except DatasetError:
-            raise
-        except (KeyError, ValueError, TypeError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as error:
-            raise DatasetError(f"{str(path)!r} is damaged: {type(error).__name__}: {error}") from None
-
-
-def _npz_header(path: pathlib.Path, data: np.lib.npyio.NpzFile) -> dict[str, Any]:
-    if "header" not in data.files:
-        raise DatasetError(f"{str(path)!r} is not an sb3_bcq replay buffer file: it has no header array")
-    try:
-        header = json.loads(str(data["header"]))
-    except json.JSONDecodeError as error:
-        raise DatasetError(f"{str(path)!r} is damaged: its header is not JSON ({error})") from None
-    if not isinstance(header, dict) or header.get("format") != NPZ_FORMAT:
-        raise DatasetError(f"{str(path)!r} is not an sb3_bcq replay buffer file")
-    if header.get("version") != NPZ_FORMAT_VERSION:
-        raise DatasetError(
-            f"{str(path)!r} is of format version {header.get('version')!r}; this sb3_bcq reads version "
-            f"{NPZ_FORMAT_VERSION} (a file of another sb3_bcq release)"
-        )
-    keys = ("buffer_size", "n_envs", "pos", "full", "handle_timeout_termination", "observation_dtype", "action_dtype")
-    missing = [key for key in (*keys, "extras") if key not in header]
-    if missing:
-        raise DatasetError(f"{str(path)!r} is damaged: its header lacks {', '.join(missing)}")
-    return header
-
-
-_NPZ_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
-
-
-def _read_npz(path: pathlib.Path, data: np.lib.npyio.NpzFile, with_extras: bool) -> Any:
-    header = _npz_header(path, data)
-    discrete = header.get("action_space", "Box") == "Discrete"  # files written before Discrete support hold Box
-    space_arrays = ("action_n", "action_start") if discrete else ("action_low", "action_high")
-    extra_arrays = [f"extra_{name}" for name in header["extras"]]
-    wanted = (*_NPZ_FIELDS, "observation_low", "observation_high", *space_arrays, *extra_arrays)
-    missing = [name for name in wanted if name not in data.files]
-    if missing:
-        raise DatasetError(f"{str(path)!r} is damaged: it lacks the arrays {', '.join(missing)}")
-    obs_dtype = np.dtype(header["observation_dtype"])
-    obs_space = spaces.Box(data["observation_low"], data["observation_high"], dtype=obs_dtype)
-    act_space: spaces.Space
-    if discrete:
-        act_space = spaces.Discrete(
-            int(data["action_n"]), start=int(data["action_start"]), dtype=np.dtype(header["action_dtype"])
-        )
-    else:
-        act_space = spaces.Box(data["action_low"], data["action_high"], dtype=np.dtype(header["action_dtype"]))
-    buffer = ReplayBuffer(
-        header["buffer_size"] * header["n_envs"],
-        obs_space,
-        act_space,
-        device="cpu",
-        n_envs=header["n_envs"],
-        handle_timeout_termination=header["handle_timeout_termination"],
-    )
-    rows = data["rewards"].shape[0]
-    expected_rows = buffer.buffer_size if header["full"] else header["pos"]
-    if rows != expected_rows:
-        raise DatasetError(f"{str(path)!r} is damaged: it holds {rows} rows, its header says {expected_rows}")
-    for name in _NPZ_FIELDS:
-        values, target = data[name], getattr(buffer, name)
-        if values.shape != (rows, *target.shape[1:]):
-            raise DatasetError(
-                f"{str(path)!r} is damaged: its {name} have shape {values.shape}, expected {(rows, *target.shape[1:])}"
+        if self._flat:
+            obs, actions, next_obs, rewards, dones = th.split(
+                self.data[index], [self.obs_dim, self.action_dim, self.obs_dim, 1, 1], dim=1
             )
-        target[:rows] = values
-    buffer.pos, buffer.full = header["pos"], header["full"]
-    extras = {name: data[f"extra_{name}"] for name in header["extras"]}
-    return (buffer, extras) if with_extras else buffer
+            return ReplayBufferSamples(
+                observations=obs.view(batch_size, *self.obs_shape),
+                actions=actions,
+                next_observations=next_obs.view(batch_size, *self.obs_shape),
+                dones=dones,
+                rewards=rewards,
+            )
+        dims = [part.dim for part in self._float_parts]
+        columns = th.split(self.data[index], [*dims, self.action_dim, *dims, 1, 1], dim=1)
+        k = len(dims)
+        # (batch, dim) columns of each part, viewed in SB3's shape: field -> (batch, *shape)
+        out = {f"next_{part.field}": columns[k + 1 + i] for i, part in enumerate(self._float_parts)}
+        out.update({part.field: columns[i] for i, part in enumerate(self._float_parts)})
+        actions, rewards, dones = columns[k], columns[2 * k + 1], columns[2 * k + 2]
+        if self._compact_parts and self.compact is not None:
+            compact_dims = [part.dim for part in self._compact_parts]
+            compact = th.split(self.compact[index].float(), [*compact_dims, *compact_dims], dim=1)
+            j = len(compact_dims)
+            out.update({part.field: compact[i] for i, part in enumerate(self._compact_parts)})
+            out.update({f"next_{part.field}": compact[j + i] for i, part in enumerate(self._compact_parts)})
+        observations = {part.key: out[part.field].view(batch_size, *part.shape) for part in self._parts}
+        next_observations = {part.key: out[f"next_{part.field}"].view(batch_size, *part.shape) for part in self._parts}
+        if not self.dict_observations:
+            return ReplayBufferSamples(observations[None], actions, next_observations[None], dones, rewards)
+        # A Dict space's parts all have a key (part.key is None only for a flat space's one array): str keys here.
+        return DictReplayBufferSamples(observations, actions, next_observations, dones, rewards)  # type: ignore[arg-type]
+
+
+def _packed(columns: list[np.ndarray], size: int, width: int, dtype: np.dtype) -> np.ndarray:
+    # Each column is cast into its place: no copy of a whole column in the packed dtype is held beside the rows.
+    packed = np.empty((size, width), dtype=dtype)
+    offset = 0
+    for column in columns:
+        packed[:, offset : offset + column.shape[1]] = column
+        offset += column.shape[1]
+    return packed

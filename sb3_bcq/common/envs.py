@@ -40,6 +40,18 @@ def make_eval_env(env_id: str) -> DummyVecEnv:
     return DummyVecEnv([lambda: Monitor(gym.make(env_id))])
 
 
+def box_action_space(env: gym.Env) -> spaces.Box:
+    """
+    :param env: an env whose actions are scaled to and from [-1, 1] (:func:`scale_action`, :func:`unscale_action`)
+    :return: its action space
+    :raises TypeError: when that is not a Box, which has no bounds to scale with
+    """
+    space = env.action_space
+    if not isinstance(space, spaces.Box):
+        raise TypeError(f"actions are scaled to [-1, 1] from a Box action space's bounds, got {space}")
+    return space
+
+
 def unscale_action(space: spaces.Box, scaled: np.ndarray) -> np.ndarray:
     """
     [-1, 1] -> [low, high], SB3's ``policy.unscale_action`` with the same arithmetic: how a buffer's stored

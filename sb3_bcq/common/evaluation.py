@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import VecEnv
 
 PAPER_EVAL_FREQ = 5_000  # Appendix C: "evaluations every 5000 time steps,
 PAPER_EVAL_EPISODES = 10  # where an evaluation measures the average reward from 10 episodes with no exploration noise"
@@ -35,7 +35,7 @@ def paper_deterministic(model: Any) -> bool:
 
 def evaluate(
     model: Any,
-    env: DummyVecEnv,
+    env: VecEnv,
     n_eval_episodes: int = PAPER_EVAL_EPISODES,
     seed: int | None = None,
     deterministic: bool | None = None,
@@ -54,13 +54,17 @@ def evaluate(
         env.seed(seed)
     if deterministic is None:
         deterministic = paper_deterministic(model)
-    returns, lengths = evaluate_policy(
-        model,
-        env,
-        n_eval_episodes=n_eval_episodes,
-        deterministic=deterministic,
-        return_episode_rewards=True,
-        warn=False,
+    # evaluate_policy's annotation joins its two kinds of result; return_episode_rewards=True gives the lists.
+    returns, lengths = cast(
+        tuple[list[float], list[int]],
+        evaluate_policy(
+            model,
+            env,
+            n_eval_episodes=n_eval_episodes,
+            deterministic=deterministic,
+            return_episode_rewards=True,
+            warn=False,
+        ),
     )
     return {
         "returns": [float(value) for value in returns],

@@ -111,7 +111,8 @@ def read_json(path: str | os.PathLike) -> Any | None:
 def savez(path: str | os.PathLike, **arrays: np.ndarray) -> None:
     """``np.savez`` atomically."""
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
-        np.savez(handle, **arrays)
+        # numpy's default allow_pickle, named: an array called "allow_pickle" is refused, not taken for the flag.
+        np.savez(handle, allow_pickle=True, **arrays)
 
 
 def check_output(path: str | os.PathLike, overwrite: bool, folder: bool | None = None) -> pathlib.Path:

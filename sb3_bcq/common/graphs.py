@@ -20,7 +20,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import torch as th
-from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.type_aliases import DictReplayBufferSamples, ReplayBufferSamples
 
 from sb3_bcq.common.buffers import TensorDataset
 from sb3_bcq.common.utils import require_fused
@@ -42,7 +42,7 @@ class CapturedStep:
 
     def __init__(
         self,
-        step: Callable[[ReplayBufferSamples], th.Tensor],
+        step: Callable[[ReplayBufferSamples | DictReplayBufferSamples], th.Tensor],
         dataset: TensorDataset,
         batch_size: int,
         optimizers: Sequence[th.optim.Optimizer],

@@ -8,11 +8,13 @@ the losses only when the logger dumps.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.utils import get_parameters_by_name
+from torch import nn
 
 from sb3_bcq.common.optim import step_optimizers, zero_grads
 from sb3_bcq.common.utils import require_fused
@@ -20,6 +22,11 @@ from sb3_bcq.common.utils import require_fused
 # Deferred checks read the recorded losses at least this often (gradient steps), so that a run logging rarely
 # neither holds many losses on the device nor trains long past a non-finite one.
 _MAX_PENDING_STEPS = 1000
+
+
+def running_statistics(network: nn.Module) -> list[th.Tensor]:
+    """:return: the batch-normalisation running means and variances of ``network``, in module order"""
+    return get_parameters_by_name(network, ["running_"])
 
 
 class GuardedUpdates:
@@ -87,26 +94,35 @@ class GuardedUpdates:
             # Sticky: once one loss of a chunk is non-finite, nothing after it is applied, so the model stays at
             # the state the immediate check would have stopped at.
             th.maximum(self._guard, (~th.isfinite(loss)).to(self._guard.dtype), out=self._guard)
+            # torch's fused optimizers read found_inf (a gradient scaler's flag), which Optimizer does not declare.
             optimizer.found_inf = self._guard  # type: ignore[attr-defined]
             optimizer.step()
 
-    def _polyak(self, params: Iterable[th.Tensor], targets: Iterable[th.Tensor], tau: float) -> None:
+    def _polyak(self, online: nn.Module, target: nn.Module, tau: float) -> None:
         """
         The soft target update θ' ← τ θ + (1 - τ) θ' (SB3's ``polyak_update``, as one in-place lerp over all the
-        tensors: θ' + τ (θ - θ')), held still while the deferred non-finite flag is tripped, since the networks it
-        follows are then held still too.
+        tensors: θ' + τ (θ - θ')), and the online network's batch-normalisation statistics copied into the target's
+        (as SB3's DQN and TD3 do at every target update: they are running averages already, not weights to follow
+        slowly). Held still while the deferred non-finite flag is tripped, since the networks it follows are then
+        held still too.
 
-        :param params: the trained parameters
-        :param targets: their target copies
+        :param online: the trained network
+        :param target: its target copy
         :param tau: the update rate τ
         """
+        params: list[th.Tensor] = list(online.parameters())
+        targets: list[th.Tensor] = list(target.parameters())
+        stats, target_stats = running_statistics(online), running_statistics(target)
         with th.no_grad():
             if self._guard is None:
-                th._foreach_lerp_(list(targets), list(params), tau)
+                th._foreach_lerp_(targets, params, tau)
+                if stats:
+                    th._foreach_copy_(target_stats, stats)
                 return
-            weight = tau * (1.0 - self._guard)
-            for param, target in zip(params, targets, strict=True):
-                target.lerp_(param, weight)
+            held = 1.0 - self._guard
+            for weight, sources, copies in ((tau * held, params, targets), (held, stats, target_stats)):
+                for source, copy in zip(sources, copies, strict=True):
+                    copy.lerp_(source, weight)
 
     def _use_deferred_checks(self, optimizers: list[th.optim.Optimizer] | None) -> None:
         """
@@ -160,5 +176,5 @@ class GuardedUpdates:
                 "training stopped. Lower the learning rate or check the dataset's scale."
             )
         for name, row_values in zip(names, values, strict=True):
-            self.logger.record_mean(f"train/{name}", float(row_values.mean()))  # type: ignore[attr-defined]
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")  # type: ignore[attr-defined]
+            self.logger.record_mean(f"train/{name}", float(row_values.mean()))
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")

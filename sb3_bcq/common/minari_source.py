@@ -4,6 +4,8 @@
 next one, so the real last observation is there), T actions in the env's units, rewards, terminations and
 truncations, and optional per-step infos. Each episode becomes T transitions of an SB3 buffer (observations raw,
 actions scaled to [-1, 1], ``dones`` at every episode end, ``timeouts`` at truncations that are not terminations).
+Observations may be of any space SB3's buffers hold (:mod:`sb3_bcq.common.observations`): a Dict dataset becomes a
+``DictReplayBuffer``; Tuple, Text or nested Dict observations are refused by name. Actions must be a Box.
 An episode that ends with neither flag (data cut off) ends with ``done = 0``: its last transition bootstraps.
 
 This module is in ``sb3_bcq.common`` because the algorithms read datasets through
@@ -26,9 +28,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_bcq.common.errors import DatasetError
+from sb3_bcq.common.observations import SUPPORTED_OBSERVATIONS, observation_space_problem
 from sb3_bcq.common.transitions import transitions_buffer
 
 # A source "minari:<id>" names a Minari dataset.
@@ -180,30 +184,41 @@ def read_minari(name: str, download: bool = False) -> MinariTransitions:
         raise DatasetError(f"{source} is damaged or unreadable ({type(error).__name__}: {error})") from None
 
 
+def _episode_observations(observations: Any, space: Any, source: str, episode: Any) -> dict[str | None, np.ndarray]:
+    """An episode's T + 1 observations by Dict key (None: a flat space's one array)."""
+    if isinstance(space, spaces.Dict):
+        if not isinstance(observations, dict) or set(observations) != set(space.spaces):
+            found = sorted(observations) if isinstance(observations, dict) else type(observations).__name__
+            raise DatasetError(f"{source}: episode {episode} holds observations {found} for the space {space}")
+        return {key: np.asarray(observations[key]) for key in space.spaces}
+    return {None: np.asarray(observations)}
+
+
 def _read_transitions(dataset: Any, source: str) -> MinariTransitions:
-    fields: dict[str, list[np.ndarray]] = {key: [] for key in ("obs", "next", "act", "rew", "term", "trunc")}
+    space = dataset.observation_space
+    problem = observation_space_problem(space)
+    if problem is not None:
+        raise DatasetError(
+            f"{source}: its observation space {space} is not one SB3's buffers hold ({SUPPORTED_OBSERVATIONS}): "
+            f"{problem}"
+        )
+    fields: dict[str, list[Any]] = {key: [] for key in ("obs", "act", "rew", "term", "trunc")}
     infos: dict[str, list[np.ndarray]] | None = None
     dropped: dict[str, str] = {}
     starts = []
     rows = 0
     for episode in dataset.iterate_episodes():
-        observations = episode.observations
-        if isinstance(observations, dict | tuple):
-            raise DatasetError(
-                f"{source}: its observation space {dataset.observation_space} is not a Box (flatten the dataset's "
-                "observations first)"
-            )
+        observations = _episode_observations(episode.observations, space, source, episode.id)
         length = len(episode.rewards)
-        observations = np.asarray(observations)
-        if len(observations) != length + 1:
-            raise DatasetError(
-                f"{source}: episode {episode.id} has {len(observations)} observations for {length} steps (expected "
-                f"{length + 1}: the first and each next one)"
-            )
+        for values in observations.values():
+            if len(values) != length + 1:
+                raise DatasetError(
+                    f"{source}: episode {episode.id} has {len(values)} observations for {length} steps (expected "
+                    f"{length + 1}: the first and each next one)"
+                )
         starts.append(rows)
         rows += length
-        fields["obs"].append(observations[:-1])
-        fields["next"].append(observations[1:])
+        fields["obs"].append(observations)
         fields["act"].append(np.asarray(episode.actions))
         fields["rew"].append(np.asarray(episode.rewards))
         fields["term"].append(np.asarray(episode.terminations))
@@ -222,11 +237,15 @@ def _read_transitions(dataset: Any, source: str) -> MinariTransitions:
             infos = {key: [*values, step_infos[key]] for key, values in infos.items() if key in step_infos}
     if not starts:
         raise DatasetError(f"{source}: no episodes")
+    # Each episode's T + 1 observations give its T transitions' s (all but the last) and s' (all but the first).
+    obs = {key: np.concatenate([episode[key][:-1] for episode in fields["obs"]]) for key in fields["obs"][0]}
+    next_obs = {key: np.concatenate([episode[key][1:] for episode in fields["obs"]]) for key in fields["obs"][0]}
+    flat = None in obs
     buffer = transitions_buffer(
-        np.concatenate(fields["obs"]),
+        obs[None] if flat else obs,
         np.concatenate(fields["act"]),
         np.concatenate(fields["rew"]),
-        np.concatenate(fields["next"]),
+        next_obs[None] if flat else next_obs,
         np.concatenate(fields["term"]),
         np.concatenate(fields["trunc"]),
         observation_space=dataset.observation_space,

@@ -9,19 +9,23 @@ gradient step.
 
 from __future__ import annotations
 
+import io
 import os
 import pathlib
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any, ClassVar, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common import utils
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, StopTrainingOnMaxEpisodes
 from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.type_aliases import MaybeCallback
 
 from sb3_bcq.common.buffers import (
@@ -68,12 +72,65 @@ def _callback_names(callback: BaseCallback) -> list[str]:
     return [] if isinstance(callback, GradientStepProgressBar) else [type(callback).__name__]
 
 
+def _callback_tree(callback: BaseCallback) -> list[BaseCallback]:
+    """A callback and every callback inside it (a list's, an event callback's children), each once."""
+    found: dict[int, BaseCallback] = {}
+    pending = [callback]
+    while pending:
+        current = pending.pop()
+        if id(current) in found:
+            continue
+        found[id(current)] = current
+        for value in vars(current).values():
+            children = value if isinstance(value, list) else [value]
+            pending.extend(child for child in children if isinstance(child, BaseCallback))
+    return list(found.values())
+
+
+# What SB3's collect_rollouts hands its callbacks after each env step, and an offline learn() has none of.
+ENV_STEP_LOCALS = (
+    "actions",
+    "buffer_actions",
+    "new_obs",
+    "rewards",
+    "dones",
+    "infos",
+    "env",
+    "num_collected_steps",
+    "num_collected_episodes",
+)
+# SB3 callbacks that count env steps' episodes, which offline training has none of.
+EPISODE_CALLBACKS = (StopTrainingOnMaxEpisodes,)
+
+
+class OfflineLocals(dict):
+    """A callback's ``locals`` offline: reading an env step's variable (``dones``, ``infos``, ...) says why it
+    is missing instead of SB3's bare KeyError."""
+
+    def __missing__(self, key: str) -> Any:
+        if key in ENV_STEP_LOCALS:
+            raise KeyError(
+                f"{key!r}: offline training never steps the env, so a callback gets no {key!r} (one time step is "
+                "one gradient step on the dataset; there are no env steps or episodes)"
+            )
+        raise KeyError(key)
+
+
 # Stands in for the replay buffer while SB3's OffPolicyAlgorithm._setup_model runs: that method allocates
 # ``buffer_size`` rows whenever it finds no buffer, which a model loaded for acting must not pay for.
 _NO_ALLOCATION = object()
 
 
-class OfflineAlgorithm(GuardedUpdates):
+if TYPE_CHECKING:
+    # To the type checker, the mixin is the SB3 off-policy algorithm it is placed before (BCQ(OfflineAlgorithm,
+    # OffPolicyAlgorithm), OfflineTD3(OfflineAlgorithm, TD3)): what it reads and calls of that algorithm is checked
+    # against SB3. At run time that algorithm comes after it in the bases, so the MRO is unchanged.
+    _SB3Algorithm = OffPolicyAlgorithm
+else:
+    _SB3Algorithm = object
+
+
+class OfflineAlgorithm(GuardedUpdates, _SB3Algorithm):
     """
     Offline training for an SB3 off-policy algorithm: a fixed dataset, a gradient-step loop, no env interaction.
 
@@ -86,19 +143,11 @@ class OfflineAlgorithm(GuardedUpdates):
     """
 
     # The kind of action space the algorithm trains on (DiscreteBCQ and the discrete baselines: spaces.Discrete).
-    offline_action_space: ClassVar[type[spaces.Space]] = spaces.Box
+    # Not a ClassVar: FQE, which trains on either kind, sets it on the instance.
+    offline_action_space: type[spaces.Space] = spaces.Box
 
-    # Provided by the SB3 algorithm this mixin is combined with.
+    # The dataset (set_dataset) in place of SB3's replay buffer, or a stand-in while SB3's _setup_model runs.
     replay_buffer: Any
-    observation_space: spaces.Space
-    action_space: spaces.Space
-    device: th.device
-    seed: int | None
-    batch_size: int
-    num_timesteps: int
-    _num_timesteps_at_start: int
-    _n_updates: int
-    policy: Any
 
     dataset_path: str | None = None
     # The env the attached dataset was recorded in, by its own record (None: not recorded); saved with the model.
@@ -134,10 +183,17 @@ class OfflineAlgorithm(GuardedUpdates):
         # SB3's _setup_model allocates `buffer_size` rows whenever it finds no buffer: the dataset is attached by
         # set_dataset, before or after, never made here.
         dataset, self.replay_buffer = self.replay_buffer, _NO_ALLOCATION
+        # The policy is built with the algorithm's own arguments added to the user's policy_kwargs, which stay as
+        # given: they are what is saved, and what load(..., policy_kwargs=...) compares with.
+        given, self.policy_kwargs = self.policy_kwargs, {**self.policy_kwargs, **self._policy_arguments()}
         try:
-            super()._setup_model()  # type: ignore[misc]
+            super()._setup_model()
         finally:
-            self.replay_buffer = dataset
+            self.replay_buffer, self.policy_kwargs = dataset, given
+
+    def _policy_arguments(self) -> dict[str, Any]:
+        """What the algorithm passes its policy besides the user's ``policy_kwargs`` (BCQ: its variant)."""
+        return {}
 
     # --- Construction shared by every offline algorithm ------------------------------------------------------------
 
@@ -225,15 +281,24 @@ class OfflineAlgorithm(GuardedUpdates):
         check_buffer_data(buffer, batch_size)
         self._checked_version = version
 
-    def load_replay_buffer(self, path: str | os.PathLike, truncate_last_traj: bool = True) -> None:
+    def load_replay_buffer(self, path: str | os.PathLike | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         """
-        Attach a dataset from disk (SB3's name for it). Accepts SB3's pickle, our ``.npz``, or a dataset folder.
+        Attach a dataset from disk (SB3's name for it): SB3's pickle (a path or an open file, as SB3 accepts), our
+        ``.npz``, or a dataset folder. As in SB3, the buffer is then on the model's device.
 
-        :param path: the dataset's path
+        :param path: the dataset's path, or an open binary file of SB3's pickle
         :param truncate_last_traj: kept for SB3 compatibility; meaningless for a fixed dataset
         """
         del truncate_last_traj
-        self.set_dataset(path)
+        if isinstance(path, str | os.PathLike):
+            self.set_dataset(path)
+        else:
+            # An open file is what SB3's save_replay_buffer wrote there: its pickle, unpickled as SB3 does.
+            buffer = load_from_pkl(path, getattr(self, "verbose", 0))
+            if not isinstance(buffer, ReplayBuffer):
+                raise DatasetError(f"the file holds a {type(buffer).__name__}, not an SB3 ReplayBuffer")
+            self.set_dataset(buffer)
+        self.replay_buffer.device = self.device
 
     def _training_data(self, batch_size: int) -> TensorDataset:
         """The dataset as sampled tensors, re-synced if the buffer has grown since the last call."""
@@ -270,7 +335,7 @@ class OfflineAlgorithm(GuardedUpdates):
         # records without writing anywhere (SB3's configure() would make an empty temporary folder at each call),
         # unless the user set one.
         if not hasattr(self, "_logger"):
-            self.set_logger(Logger(folder=None, output_formats=[]))  # type: ignore[attr-defined]
+            self.set_logger(Logger(folder=None, output_formats=[]))
 
     # --- The training loop ------------------------------------------------------------------------------------------
 
@@ -315,7 +380,7 @@ class OfflineAlgorithm(GuardedUpdates):
         """
         self._ensure_logger()
         self.policy.set_training_mode(True)
-        self._update_learning_rate(self._optimizers)  # type: ignore[attr-defined]
+        self._update_learning_rate(self._optimizers)
         step = self._step_runner(self._training_data(batch_size), batch_size)
         losses = []
         for _ in range(gradient_steps):
@@ -332,7 +397,7 @@ class OfflineAlgorithm(GuardedUpdates):
 
     def dump_logs(self) -> None:
         self._flush_losses()
-        super().dump_logs()  # type: ignore[misc]
+        super().dump_logs()
 
     def _setup_learn(
         self,
@@ -344,9 +409,9 @@ class OfflineAlgorithm(GuardedUpdates):
     ) -> tuple[int, Any]:
         # SB3's version resets the env to start collecting; offline training must leave the env as it is.
         self.start_time = time.time_ns()
-        if self.ep_info_buffer is None or reset_num_timesteps:  # type: ignore[has-type]
-            self.ep_info_buffer = deque(maxlen=self._stats_window_size)  # type: ignore[attr-defined]
-            self.ep_success_buffer = deque(maxlen=self._stats_window_size)  # type: ignore[attr-defined]
+        if self.ep_info_buffer is None or reset_num_timesteps:
+            self.ep_info_buffer = deque(maxlen=self._stats_window_size)
+            self.ep_success_buffer = deque(maxlen=self._stats_window_size)
         if reset_num_timesteps:
             self.num_timesteps = 0
             self._episode_num = 0
@@ -354,10 +419,10 @@ class OfflineAlgorithm(GuardedUpdates):
             total_timesteps += self.num_timesteps
         self._total_timesteps = total_timesteps
         self._num_timesteps_at_start = self.num_timesteps
-        if not self._custom_logger:  # type: ignore[attr-defined]
+        if not self._custom_logger:
             self._logger = utils.configure_logger(
-                self.verbose,  # type: ignore[attr-defined]
-                self.tensorboard_log,  # type: ignore[attr-defined]
+                self.verbose,
+                self.tensorboard_log,
                 tb_log_name,
                 reset_num_timesteps,
             )
@@ -376,10 +441,17 @@ class OfflineAlgorithm(GuardedUpdates):
             callback = ConvertCallback(callback)
         if progress_bar:
             callback = CallbackList([callback, GradientStepProgressBar()])
+        for inner in _callback_tree(callback):
+            if isinstance(inner, EPISODE_CALLBACKS):
+                raise ValueError(
+                    f"{type(inner).__name__} counts the episodes of env steps, but offline training never steps the "
+                    f"env: {type(self).__name__}.learn(total_timesteps) runs that many gradient steps, which is how to "
+                    "bound it"
+                )
         try:
-            callback.init_callback(self)  # type: ignore[arg-type]
+            callback.init_callback(self)
         except AssertionError as error:
-            if self.get_env() is not None or "get_env()" not in str(error):  # type: ignore[attr-defined]
+            if self.get_env() is not None or "get_env()" not in str(error):
                 raise
             raise ValueError(
                 f"a callback reads the model's env ({', '.join(_callback_names(callback))}), but this "
@@ -425,11 +497,12 @@ class OfflineAlgorithm(GuardedUpdates):
         )
         # Threads first: the flush is set on each thread of the pool, which must be its final size by then.
         with training_threads(self.num_threads), flush_denormal(self.flush_denormal):
-            callback.on_training_start(locals(), globals())
+            # One mapping for every callback (SB3 hands each the same locals): see OfflineLocals.
+            callback.on_training_start(OfflineLocals(locals()), globals())
             while self.num_timesteps < total_timesteps:
-                self.train(gradient_steps=1, batch_size=self.batch_size)  # type: ignore[attr-defined]
+                self.train(gradient_steps=1, batch_size=self.batch_size)
                 self.num_timesteps += 1
-                self._update_current_progress_remaining(self.num_timesteps, total_timesteps)  # type: ignore[attr-defined]
+                self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
                 callback.update_locals(locals())
                 if not callback.on_step():
                     break
@@ -441,9 +514,9 @@ class OfflineAlgorithm(GuardedUpdates):
         return self
 
     @classmethod
-    def load(  # type: ignore[override]
+    def load(
         cls: type[SelfOffline],
-        path: str | os.PathLike | Any,
+        path: str | pathlib.Path | io.BufferedIOBase,
         env: Any = None,
         device: th.device | str = "auto",
         custom_objects: dict[str, Any] | None = None,
@@ -468,7 +541,7 @@ class OfflineAlgorithm(GuardedUpdates):
         if isinstance(path, str | os.PathLike):
             check_model_file(path, cls)
         dataset = kwargs.pop("replay_buffer", None)
-        model = super().load(  # type: ignore[misc]
+        model = super().load(
             path,
             env=env,
             device=device,
@@ -491,14 +564,14 @@ class OfflineAlgorithm(GuardedUpdates):
         :param overwrite: replace an existing file (otherwise it is refused)
         :return: the path
         """
-        policy = self.policy  # type: ignore[attr-defined]
+        policy = self.policy
         return export_onnx(policy, path, overwrite, metadata={"algorithm": type(self).__name__})
 
-    def save(self, path: str | os.PathLike | Any, *args: Any, **kwargs: Any) -> None:
+    def save(self, path: str | pathlib.Path | io.BufferedIOBase, *args: Any, **kwargs: Any) -> None:
         """SB3's ``save``, with the mini-batch sampler's state: a loaded model resumes its sequence of batches."""
         if self._dataset_generator is not None:
             self._sampler_state = self._dataset_generator.get_state()
-        super().save(path, *args, **kwargs)  # type: ignore[misc]
+        super().save(path, *args, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
         return [
@@ -510,4 +583,4 @@ class OfflineAlgorithm(GuardedUpdates):
             "_deferred_optimizers",
             "_checked_version",
             "_loss_names",
-        ]  # type: ignore[misc]
+        ]

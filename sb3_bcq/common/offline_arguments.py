@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, cast
 
 from gymnasium import spaces
+from stable_baselines3.common.type_aliases import GymEnv
+
+from sb3_bcq.common.errors import SpaceError
+from sb3_bcq.common.observations import SUPPORTED_OBSERVATIONS, observation_space_problem
 
 # What an algorithm that never collects data tells an SB3 off-policy constructor (OffPolicyAlgorithm, DDPG, TD3,
 # SAC all take these): no buffer of its own (the dataset is attached instead), no warm-up, one gradient step per
@@ -13,14 +17,28 @@ from gymnasium import spaces
 NO_COLLECTION_ARGUMENTS: dict[str, Any] = {"buffer_size": 1, "learning_starts": 0, "train_freq": 1, "gradient_steps": 1}
 
 # What our own algorithms add when they call OffPolicyAlgorithm directly: no state-dependent exploration, any
-# action space accepted there (checked by _init_offline with a clearer error), and one env (it is only evaluated
-# in). Passed as ``super().__init__(..., **OFFLINE_BASE_ARGUMENTS)``.
+# action space accepted there (checked by _init_offline with a clearer error), and a VecEnv of any size (training
+# never steps it; evaluation callbacks use every env of it, as SB3's off-policy algorithms accept). Passed as
+# ``super().__init__(..., **OFFLINE_BASE_ARGUMENTS)``.
 OFFLINE_BASE_ARGUMENTS: dict[str, Any] = {
     **NO_COLLECTION_ARGUMENTS,
     "sde_support": False,
     "supported_action_spaces": None,
-    "support_multi_env": False,
+    "support_multi_env": True,
 }
+
+
+def optional_env(env: GymEnv | str | None) -> GymEnv | str:
+    """
+    The env as SB3's off-policy constructors are annotated to take it, ``GymEnv | str``. They take None as well
+    (``BaseAlgorithm`` does, and SB3's own ``load()`` passes it), which is how an offline model is built from a
+    dataset alone; the annotation leaves that out.
+
+    :param env: the env given to an offline algorithm's constructor, or None
+    :return: the same object
+    """
+    return cast("GymEnv | str", env)
+
 
 # SB3's constructor arguments that only mean something when the algorithm collects its own data, and why. No
 # offline algorithm takes them: passing one is refused by name (OfflineAlgorithm.__new__), and the zoo refuses
@@ -73,15 +91,21 @@ def check_offline_spaces(
     """
     Raise unless the spaces are the ones the offline algorithm trains on: its kind of action space (a continuous
     Box, whose actions the datasets store scaled to [-1, 1], or a Discrete one, whose actions they store as
-    indices) and a Box observation space, which datasets store as arrays.
+    indices) and an observation space that SB3's buffers store and its preprocessing encodes (Box, images
+    included; Discrete, MultiDiscrete, MultiBinary; a Dict of those, for ``MultiInputPolicy``).
 
     :param observation_space: the model's observation space
     :param action_space: the model's action space
     :param algorithm: the algorithm's name, for the error
     :param action_space_class: the kind of action space the algorithm needs (``spaces.Box`` or ``spaces.Discrete``)
+    :raises SpaceError: a ValueError (and an AssertionError, as SB3's own space checks) naming the space
     """
     if not isinstance(action_space, action_space_class):
         kind = _ACTION_SPACE_NAMES.get(action_space_class, action_space_class.__name__)
-        raise ValueError(f"{algorithm} needs a {kind} action space, got {action_space}")
-    if not isinstance(observation_space, spaces.Box):
-        raise ValueError(f"{algorithm}'s MlpPolicy needs a Box observation space, got {observation_space}")
+        raise SpaceError(f"{algorithm} needs a {kind} action space, got {action_space}")
+    problem = observation_space_problem(observation_space)
+    if problem is not None:
+        raise SpaceError(
+            f"{algorithm} trains on {SUPPORTED_OBSERVATIONS} (a Dict through MultiInputPolicy); the observation "
+            f"space {observation_space} is not one: {problem}"
+        )

@@ -38,6 +38,10 @@ class ActingGraph(nn.Module):
     :param policy: an SB3 policy (the package's or SB3's) with a Box observation space
     """
 
+    # A Box action space's bounds (registered buffers).
+    low: th.Tensor
+    high: th.Tensor
+
     def __init__(self, policy: BasePolicy) -> None:
         super().__init__()
         self.policy = policy
@@ -50,7 +54,7 @@ class ActingGraph(nn.Module):
         actions = self.policy._predict(obs, deterministic=True)
         if isinstance(self.action_space, spaces.Discrete):
             return actions.reshape(-1).long()
-        actions = actions.reshape(-1, *self.action_space.shape)
+        actions = actions.reshape(-1, *(self.action_space.shape or ()))
         if self.policy.squash_output:
             return self.low + 0.5 * (actions + 1.0) * (self.high - self.low)  # SB3's unscale_action
         return th.maximum(th.minimum(actions, self.high), self.low)  # SB3's predict clips the others
@@ -71,7 +75,7 @@ def check_exportable(policy: Any) -> BasePolicy:
     return policy
 
 
-def input_dtype(observation_space: spaces.Box) -> np.dtype:
+def input_dtype(observation_space: spaces.Space) -> np.dtype:
     """
     The dtype of the exported graph's input: float32 for any floating observation space (the networks compute in
     float32 and SB3's preprocessing casts to it first, so a float64 observation acts the same), the space's own
@@ -90,7 +94,7 @@ def export_onnx(
 ) -> pathlib.Path:
     """
     Write a policy's deterministic action (:class:`ActingGraph`) as an ONNX file with a dynamic batch dimension:
-    input ``observation`` (batch, *obs_shape) of :func:`input_dtype`, output ``action``. The file is
+    input ``observation`` ``(batch, *obs_shape)`` of :func:`input_dtype`, output ``action``. The file is
     written under a temporary name and renamed into place once complete and checked by ``onnx.checker``.
 
     The graph is traced with torch's TorchScript-based exporter (``dynamo=False``): it is present in the torch this
@@ -112,6 +116,7 @@ def export_onnx(
     policy = check_exportable(policy)
     path = pathlib.Path(path)
     observation_space = policy.observation_space
+    assert isinstance(observation_space, spaces.Box)  # check_exportable refused any other
     dtype = input_dtype(observation_space)
     # Two observations: a batch of one could let the tracer fold the batch dimension into constants.
     example = th.as_tensor(

@@ -10,8 +10,8 @@ cannot tell the difference), and the kernel, which updates each tensor on its ow
 
 from __future__ import annotations
 
-from collections.abc import Hashable, Sequence
-from typing import NamedTuple
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple, TypeAlias
 
 import torch as th
 from torch.optim import optimizer as torch_optimizer
@@ -26,6 +26,28 @@ class _Batch(NamedTuple):
     exp_avg_sqs: list[th.Tensor]
     max_exp_avg_sqs: list[th.Tensor]
     steps: list[th.Tensor]
+
+
+# What the parameters of one kernel call share: (lr, beta1, beta2, eps, weight_decay, amsgrad, maximize, decoupled
+# weight decay, dtype).
+_Key: TypeAlias = tuple[float, float, float, float, float, bool, bool, bool, th.dtype]
+
+
+def make_optimizer(
+    optimizer_class: type[th.optim.Optimizer], params: Any, lr: float, **kwargs: Any
+) -> th.optim.Optimizer:
+    """
+    ``optimizer_class(params, lr=lr, **kwargs)``. torch types the base ``Optimizer``'s constructor as
+    ``(params, defaults)``; every optimizer class it is given here (Adam, AdamW, SGD...) takes ``lr``.
+
+    :param optimizer_class: the optimizer's class
+    :param params: the parameters (or parameter groups) it trains
+    :param lr: the learning rate
+    :param kwargs: its other keyword arguments
+    :return: the optimizer
+    """
+    factory: Callable[..., th.optim.Optimizer] = optimizer_class
+    return factory(params, lr=lr, **kwargs)
 
 
 def zero_grads(optimizers: Sequence[th.optim.Optimizer]) -> None:
@@ -55,12 +77,12 @@ def _steps_alone(optimizer: th.optim.Optimizer) -> bool:
     )
 
 
-def _collect(optimizer: th.optim.Optimizer) -> dict[Hashable, _Batch] | None:
+def _collect(optimizer: th.optim.Optimizer) -> dict[_Key, _Batch] | None:
     """
     The tensors of ``optimizer``'s next step, by kernel call; None when it has to step itself: its first step (Adam
     creates its state there), a parameter off the CPU, or a hyper-parameter held as a tensor.
     """
-    batches: dict[Hashable, _Batch] = {}
+    batches: dict[_Key, _Batch] = {}
     for group in optimizer.param_groups:
         lr, (beta1, beta2) = group["lr"], group["betas"]
         if any(isinstance(value, th.Tensor) for value in (lr, beta1, beta2)):
@@ -97,7 +119,7 @@ def step_optimizers(optimizers: Sequence[th.optim.Optimizer]) -> None:
         for optimizer in optimizers:
             optimizer.step()
         return
-    calls: dict[Hashable, _Batch] = {}
+    calls: dict[_Key, _Batch] = {}
     for optimizer in optimizers:
         batches = None if _steps_alone(optimizer) else _collect(optimizer)
         if batches is None:

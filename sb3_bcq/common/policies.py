@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
 
 import torch as th
@@ -10,6 +11,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
+
+from sb3_bcq.common.optim import make_optimizer
 
 
 class OfflinePolicy(BasePolicy):
@@ -22,7 +25,7 @@ class OfflinePolicy(BasePolicy):
     ``_get_constructor_parameters``.
 
     :param observation_space: observation space (Box)
-    :param action_space: action space (Box)
+    :param action_space: action space (Box; Discrete for the discrete baselines)
     :param features_extractor_class: observation flattener
     :param features_extractor_kwargs: its keyword arguments
     :param normalize_images: SB3's image normalisation flag (Box observations only here)
@@ -34,7 +37,7 @@ class OfflinePolicy(BasePolicy):
     def __init__(
         self,
         observation_space: spaces.Space,
-        action_space: spaces.Box,
+        action_space: spaces.Space,
         features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
         features_extractor_kwargs: dict[str, Any] | None = None,
         normalize_images: bool = True,
@@ -66,16 +69,21 @@ class OfflinePolicy(BasePolicy):
         )
         return data
 
-    def _make_optimizer(self, module: nn.Module, lr_schedule: Schedule, **overrides: Any) -> th.optim.Optimizer:
-        """The policy's optimizer class for ``module``, at the schedule's initial rate; ``overrides`` extend its
-        keyword arguments (a network's own weight decay)."""
-        return self.optimizer_class(module.parameters(), lr=lr_schedule(1), **{**self.optimizer_kwargs, **overrides})
+    def _make_optimizer(
+        self, module: nn.Module | Iterable[nn.Parameter], lr_schedule: Schedule, **overrides: Any
+    ) -> th.optim.Optimizer:
+        """The policy's optimizer class for ``module`` (or for these parameters), at the schedule's initial rate;
+        ``overrides`` extend its keyword arguments (a network's own weight decay)."""
+        params = module.parameters() if isinstance(module, nn.Module) else module
+        return make_optimizer(self.optimizer_class, params, lr_schedule(1), **{**self.optimizer_kwargs, **overrides})
 
     @staticmethod
     def _frozen_copy(online: nn.Module, target: nn.Module) -> Any:
-        """A target network: the online network's weights, never trained by gradients."""
+        """A target network: the online network's weights, never trained by gradients, in evaluation mode (its
+        batch normalisation reads the statistics copied from the online network; dropout is off)."""
         target.load_state_dict(online.state_dict())
         target.requires_grad_(False)
+        target.train(False)
         return target
 
     def features(self, obs: th.Tensor) -> th.Tensor:

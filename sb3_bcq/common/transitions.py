@@ -2,13 +2,16 @@
 
 Every source from outside the package (logged arrays, Minari, D4RL files) goes through :func:`transitions_buffer`,
 so that each is checked the same way and each error names the source, the field and what is wrong: arrays of
-different lengths, an empty dataset, NaN or inf (field and count), done flags that are not 0/1, spaces that are
-not Boxes, actions outside the action space.
+different lengths, an empty dataset, NaN or inf (field and count), done flags that are not 0/1, an action space
+that is not a Box, an observation space SB3's buffers cannot hold, observations outside their Discrete,
+MultiDiscrete or MultiBinary space, actions outside the action space. Observations of a Dict space come as a
+mapping of arrays, one per key, and go into SB3's ``DictReplayBuffer``.
 """
 
 from __future__ import annotations
 
 import warnings
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -17,6 +20,16 @@ from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_bcq.common.envs import scale_action
 from sb3_bcq.common.errors import DatasetError
+from sb3_bcq.common.observations import (
+    SUPPORTED_OBSERVATIONS,
+    buffer_array,
+    buffer_shape,
+    empty_buffer,
+    field_key,
+    observation_fields,
+    observation_range_problem,
+    observation_space_problem,
+)
 
 # The arrays of a dataset in the order of from_arrays' arguments; ``timeouts`` is optional (default: none).
 TRANSITION_FIELDS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
@@ -80,7 +93,13 @@ def _check_actions_inside(actions: np.ndarray, space: spaces.Box, source: str) -
         )
 
 
-def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space, source: str) -> None:
+def _check_spaces(
+    observation_space: spaces.Space, action_space: spaces.Space, source: str
+) -> tuple[spaces.Space, spaces.Box]:
+    """
+    :return: the two spaces, once the observation space is known to be one SB3's buffers hold and the action space
+        a Box of finite bounds of positive width
+    """
     if not isinstance(action_space, spaces.Box):
         raise DatasetError(
             f"{source}: the action space {action_space} is not a Box: these datasets hold continuous actions, which "
@@ -95,15 +114,80 @@ def _check_spaces(observation_space: spaces.Space, action_space: spaces.Space, s
             f"{source}: the action space {action_space} has no width in dimension(s) {dims} (low == high, e.g. an "
             "action constant in the data): give the env's action space"
         )
-    if not isinstance(observation_space, spaces.Box):
-        raise DatasetError(f"{source}: the observation space {observation_space} is not a Box")
+    problem = observation_space_problem(observation_space)
+    if problem is not None:
+        raise DatasetError(
+            f"{source}: the observation space {observation_space} is not one SB3's buffers hold "
+            f"({SUPPORTED_OBSERVATIONS}): {problem}"
+        )
+    return observation_space, action_space
+
+
+def _observation_arrays(observations: Any, next_observations: Any, source: str) -> dict[str, np.ndarray]:
+    """The observation arrays by field: ``observations`` and ``next_observations``, or one per key of a mapping."""
+    if isinstance(observations, Mapping) != isinstance(next_observations, Mapping):
+        raise DatasetError(f"{source}: observations and next_observations must both be arrays or both mappings")
+    if not isinstance(observations, Mapping):
+        return {"observations": np.asarray(observations), "next_observations": np.asarray(next_observations)}
+    if set(observations) != set(next_observations) or not observations:
+        raise DatasetError(
+            f"{source}: observations have the keys {sorted(observations)}, next_observations "
+            f"{sorted(next_observations)}: give one array per key of the Dict space, the same keys in both"
+        )
+    arrays = {f"observations.{key}": np.asarray(values) for key, values in observations.items()}
+    arrays.update({f"next_observations.{key}": np.asarray(next_observations[key]) for key in observations})
+    return arrays
+
+
+def _inferred_space(arrays: dict[str, np.ndarray]) -> spaces.Space:
+    """The smallest Box per observation field (a Dict of them for keyed observations), over s and s'."""
+    boxes = {
+        name: infer_box(np.concatenate([values, arrays[f"next_{name}"]]))
+        for name, values in arrays.items()
+        if name.startswith("observations")
+    }
+    if "observations" in boxes:
+        return boxes["observations"]
+    return spaces.Dict({str(field_key(name)): box for name, box in boxes.items()})
+
+
+def _stored_observations(
+    arrays: dict[str, np.ndarray], observation_space: spaces.Space, size: int, source: str
+) -> dict[str, np.ndarray]:
+    """The observation arrays in SB3's shapes (a Discrete value as (n, 1)), each checked against its space."""
+    fields = {
+        **observation_fields(observation_space, "observations"),
+        **observation_fields(observation_space, "next_observations"),
+    }
+    if set(fields) != set(arrays):
+        keys = sorted(key for key in {field_key(name) for name in arrays} if key is not None)
+        raise DatasetError(
+            f"{source}: the observations are {'keyed ' + str(keys) if keys else 'one array'} but the observation "
+            f"space is {observation_space}"
+        )
+    stored = {}
+    for name, space in fields.items():
+        values, shape = arrays[name], buffer_shape(space)
+        if values.shape[1:] == () and shape == (1,):
+            values = values.reshape(size, 1)  # one value per transition (a Discrete one), as SB3 stores it
+        if tuple(values.shape[1:]) != shape:
+            where = "" if field_key(name) is None else f" at key {field_key(name)!r}"
+            raise DatasetError(
+                f"{source}: {name} have shape {values.shape[1:]} but the observation space {space}{where} has shape "
+                f"{shape}"
+            )
+        problem = observation_range_problem(name, values, space)
+        if problem is not None:
+            raise DatasetError(f"{source}: {problem}")
+        stored[name] = values
+    return stored
 
 
 def transitions_buffer(
-    observations: np.ndarray,
+    observations: np.ndarray | Mapping[str, np.ndarray],
     actions: np.ndarray,
     rewards: np.ndarray,
-    next_observations: np.ndarray,
+    next_observations: np.ndarray | Mapping[str, np.ndarray],
     terminals: np.ndarray,
     timeouts: np.ndarray | None = None,
     observation_space: spaces.Space | None = None,
@@ -115,24 +199,26 @@ def transitions_buffer(
     the action space (``policy.scale_action``), ``dones`` set at every episode end (terminal or time limit) and
     ``timeouts`` at time-limit ends that are not terminal, so that training bootstraps through them (Appendix D).
 
-    :param observations: (n, *obs_shape) s
+    :param observations: (n, *obs_shape) s; for a Dict space, a mapping of such arrays, one per key
     :param actions: (n, *action_shape) a, in the env's units
     :param rewards: (n,) r
-    :param next_observations: (n, *obs_shape) s' (at an episode's end: its real last observation)
+    :param next_observations: (n, *obs_shape) s' (at an episode's end: its real last observation), keyed as
+        ``observations``
     :param terminals: (n,) 0/1, the episode ended in a terminal state
     :param timeouts: (n,) 0/1, the episode was cut by a time limit (None: never)
-    :param observation_space: a Box (None: the data's per-dimension bounds, over s and s')
+    :param observation_space: a Box, Discrete, MultiDiscrete or MultiBinary space, or a Dict of them (None: the
+        data's per-dimension bounds over s and s', a Box per key for keyed observations)
     :param action_space: a Box (None: the data's per-dimension bounds, with a warning that prints them)
     :param source: names the data in errors (a file, a Minari id)
-    :return: the buffer (full, one env column, on the CPU)
+    :return: the buffer (full, one env column, on the CPU; a ``DictReplayBuffer`` for a Dict space)
     :raises DatasetError: mismatched lengths or shapes, no transitions, non-finite values, flags that are not 0/1,
-        a space that is not a Box, actions outside the action space
+        an action space that is not a Box, an observation space SB3's buffers cannot hold, observations outside
+        their space, actions outside the action space
     """
     arrays = {
-        "observations": np.asarray(observations),
+        **_observation_arrays(observations, next_observations, source),
         "actions": np.asarray(actions),
         "rewards": np.asarray(rewards),
-        "next_observations": np.asarray(next_observations),
         "terminals": np.asarray(terminals),
     }
     if timeouts is not None:
@@ -141,23 +227,24 @@ def transitions_buffer(
     if len(set(lengths.values())) > 1:
         listed = ", ".join(f"{name} {length}" for name, length in lengths.items())
         raise DatasetError(f"{source}: arrays of mismatched length (one row per transition): {listed}")
-    size = lengths["observations"]
+    size = next(iter(lengths.values()))
     if size == 0:
         raise DatasetError(f"{source}: no transitions (the arrays are empty)")
     _check_numbers(arrays, source)
     _check_finite(arrays, source)
-    obs, next_obs = arrays["observations"], arrays["next_observations"]
-    if obs.shape != next_obs.shape:
-        raise DatasetError(
-            f"{source}: observations have shape {obs.shape[1:]} per transition but next_observations "
-            f"{next_obs.shape[1:]}"
-        )
+    observed = {name: values for name, values in arrays.items() if "observations" in name}
+    for name, obs in observed.items():
+        next_obs = observed.get(f"next_{name}")
+        if next_obs is not None and obs.shape != next_obs.shape:
+            raise DatasetError(
+                f"{source}: {name} have shape {obs.shape[1:]} per transition but next_{name} {next_obs.shape[1:]}"
+            )
     acts = arrays["actions"].reshape(size, -1) if arrays["actions"].ndim != 1 else arrays["actions"].reshape(size, 1)
     rewards = arrays["rewards"].reshape(size, -1)
     if rewards.shape[1] != 1:
         raise DatasetError(f"{source}: rewards must hold one value per transition, got shape {arrays['rewards'].shape}")
     if observation_space is None:
-        observation_space = infer_box(np.concatenate([obs, next_obs]))
+        observation_space = _inferred_space(observed)
     if action_space is None:
         action_space = infer_box(acts, np.float32)
         warnings.warn(
@@ -168,12 +255,8 @@ def transitions_buffer(
             UserWarning,
             stacklevel=3,
         )
-    _check_spaces(observation_space, action_space, source)
-    if tuple(obs.shape[1:]) != tuple(observation_space.shape):
-        raise DatasetError(
-            f"{source}: observations have shape {obs.shape[1:]} but the observation space {observation_space} has "
-            f"shape {observation_space.shape}"
-        )
+    observation_space, action_space = _check_spaces(observation_space, action_space, source)
+    observed = _stored_observations(observed, observation_space, size, source)
     if acts.shape[1] != int(np.prod(action_space.shape)):
         raise DatasetError(
             f"{source}: actions have {acts.shape[1]} dimensions but the action space {action_space} has "
@@ -185,9 +268,9 @@ def transitions_buffer(
     terminal = _as_flags("terminals", arrays["terminals"], source)
     truncated = np.zeros(size, np.float32) if timeouts is None else _as_flags("timeouts", arrays["timeouts"], source)
 
-    buffer = ReplayBuffer(size, observation_space, action_space, device="cpu", n_envs=1)
-    buffer.observations[:, 0] = obs
-    buffer.next_observations[:, 0] = next_obs
+    buffer = empty_buffer(size, observation_space, action_space)
+    for name, values in observed.items():
+        buffer_array(buffer, name)[:, 0] = values
     # Inside the space by the check above; the clip only removes float32 rounding at the bounds.
     buffer.actions[:, 0] = np.clip(scale_action(flat_space, acts), -1.0, 1.0)
     buffer.rewards[:, 0] = rewards[:, 0]

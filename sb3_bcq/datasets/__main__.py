@@ -493,12 +493,12 @@ def run(args: argparse.Namespace) -> str:
             "algo": args.algo,
         }
         if args.n_seeds == 1 and pathlib.Path(args.out).suffix == ".zip":
-            result = train_behavioral(
+            trained = train_behavioral(
                 args.env, args.steps, args.out, seed=args.seed, overwrite=args.overwrite, **common
             )
-            mean, std = result.evaluation["mean_return"], result.evaluation["std_return"]
-            kept = f" (kept step {result.selection['step']})" if args.keep_best else ""
-            return f"saved {result.path}: evaluation return {mean:.1f} ± {std:.1f}{kept}"
+            mean, std = trained.evaluation["mean_return"], trained.evaluation["std_return"]
+            kept = f" (kept step {trained.selection['step']})" if args.keep_best else ""
+            return f"saved {trained.path}: evaluation return {mean:.1f} ± {std:.1f}{kept}"
         if pathlib.Path(args.out).suffix == ".zip":
             raise ValueError("with --n-seeds > 1, --out is the experts folder, not a .zip")
         experts = train_experts(
@@ -619,11 +619,11 @@ def run(args: argparse.Namespace) -> str:
         return f"{args.folder}: reference scores min {recorded.min:.2f}, max {recorded.max:.2f} ({recorded.source})"
     if command == "info":
         provenance = load_provenance(args.folder)
-        shown = dict(provenance)
-        shown["episodes"] = {
+        summary = dict(provenance)
+        summary["episodes"] = {
             key: value for key, value in provenance.get("episodes", {}).items() if key not in ("returns", "lengths")
         }
-        return json.dumps(shown, indent=2)
+        return json.dumps(summary, indent=2)
     raise AssertionError(command)
 
 

@@ -53,10 +53,10 @@ def from_arrays(
     A dataset from plain numpy arrays, one row per transition, with no env needed. Write it as a folder with
     :func:`~sb3_bcq.datasets.write_dataset` (``write_dataset(out, data.buffer, data.provenance, data.extras)``).
 
-    :param observations: (n, *obs_shape) s
-    :param actions: (n, *action_shape) a, in the env's units (stored scaled to [-1, 1] from the action space)
+    :param observations: ``(n, *obs_shape)`` s
+    :param actions: ``(n, *action_shape)`` a, in the env's units (stored scaled to [-1, 1] from the action space)
     :param rewards: (n,) r
-    :param next_observations: (n, *obs_shape) s' (at an episode's end: its real last observation)
+    :param next_observations: ``(n, *obs_shape)`` s' (at an episode's end: its real last observation)
     :param terminals: (n,) 0/1: the episode ended in a terminal state
     :param timeouts: (n,) 0/1: the episode was cut by a time limit, not terminal (None: none was)
     :param observation_space: a Box (None: the data's per-dimension bounds)

@@ -36,6 +36,7 @@ from gymnasium import spaces
 from stable_baselines3 import DDPG, TD3
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
@@ -209,7 +210,7 @@ def make_behavioral_ddpg(
         raise ValueError("the paper's DDPG trains after each episode, which SB3 allows with one env only")
     if learning_starts is not None and learning_starts < 0:
         raise ValueError(f"learning_starts must be non-negative, got {learning_starts}")
-    action_dim = int(np.prod(env.action_space.shape))
+    action_dim = get_action_dim(env.action_space)
     if paper:
         warmup = paper_learning_starts(env_id or "") if learning_starts is None else learning_starts
         settings: dict[str, Any] = {
@@ -281,7 +282,7 @@ def make_expert_td3(
     if learning_starts is not None and learning_starts < 0:
         raise ValueError(f"learning_starts must be non-negative, got {learning_starts}")
     warmup = paper_learning_starts(env_id or "") if learning_starts is None else learning_starts
-    action_dim = int(np.prod(env.action_space.shape))
+    action_dim = get_action_dim(env.action_space)
     settings: dict[str, Any] = {
         "learning_rate": 1e-3,
         "buffer_size": buffer_size,

@@ -17,7 +17,8 @@ from collections.abc import Sequence
 from typing import Any, Protocol
 
 import numpy as np
-from stable_baselines3 import DDPG, TD3
+from stable_baselines3 import TD3
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 
@@ -87,7 +88,7 @@ class CheckpointExtra(Protocol):
         :return: a JSON record kept in the checkpoint's ``state.json``
         """
 
-    def load(self, folder: pathlib.Path, record: dict[str, Any], model: DDPG) -> None:
+    def load(self, folder: pathlib.Path, record: dict[str, Any], model: TD3) -> None:
         """
         Read back what :meth:`save` wrote.
 
@@ -119,7 +120,7 @@ class _BehavioralCallback(BaseCallback):
         if self.model.num_timesteps > self.run.steps:
             return False
         if self.run.states is not None:
-            row = self.model.replay_buffer.pos
+            row = self.run.replay_buffer.pos
             for column, info in enumerate(self.locals["infos"]):
                 self.run.states.record(row, column, info[INFO_KEY])
         return True
@@ -127,7 +128,7 @@ class _BehavioralCallback(BaseCallback):
     def _on_rollout_start(self) -> None:
         # After the previous rollout's training: the model has learnt from everything in the buffer. Checkpoint
         # only at an episode boundary, so that a resumed run, which starts a new episode, leaves no cut episode.
-        run, buffer = self.run, self.model.replay_buffer
+        run, buffer = self.run, self.run.replay_buffer
         steps = self.model.num_timesteps
         if run.checkpoint_freq <= 0 or steps - self.last_checkpoint < run.checkpoint_freq or steps >= run.steps:
             return
@@ -195,6 +196,13 @@ class BehavioralRun:
         self.resumed_at: list[int] = []
 
     @property
+    def replay_buffer(self) -> ReplayBuffer:
+        """The model's replay buffer, which SB3 makes with the model (:meth:`setup`)."""
+        buffer = self.model.replay_buffer
+        assert buffer is not None
+        return buffer
+
+    @property
     def checkpoint_dir(self) -> pathlib.Path:
         return self.partial / "checkpoint"
 
@@ -228,7 +236,7 @@ class BehavioralRun:
             kwargs = self.behavioral.to_kwargs()
             self.model = make_behavioral_agent(env, seed=self.seed, device=self.device, **kwargs)
             if self.record_states:
-                self.states = SimStateBuffer(self.spec, self.model.replay_buffer.buffer_size, 1)
+                self.states = SimStateBuffer(self.spec, self.replay_buffer.buffer_size, 1)
             return
         folder = self.checkpoint_dir
         # buffer_size=1: do not allocate a second full buffer before the checkpointed one replaces it.
@@ -236,7 +244,7 @@ class BehavioralRun:
         check_model_file(folder / "model.zip", agent)
         self.model = agent.load(folder / "model.zip", env=env, device=self.device, buffer_size=1)
         self.model.load_replay_buffer(folder / "replay_buffer.pkl")
-        self.model.buffer_size = self.model.replay_buffer.buffer_size
+        self.model.buffer_size = self.replay_buffer.buffer_size
         if self.record_states:
             self.states = SimStateBuffer(self.spec, self.model.buffer_size, 1)
             with np.load(folder / "sim_states.npz", allow_pickle=False) as arrays:
@@ -294,7 +302,7 @@ class BehavioralRun:
         """:return: the simulator states of the buffer's transitions (empty when the env is not restorable)"""
         if self.states is None:
             return {}
-        buffer = self.model.replay_buffer
+        buffer = self.replay_buffer
         return self.states.extras(buffer.buffer_size if buffer.full else buffer.pos)
 
     def behavioral_record(self) -> dict[str, Any]:

@@ -22,9 +22,10 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.preprocessing import get_action_dim
 
 from sb3_bcq.common.arguments import positive_int, probability, random_seed, standard_deviation
-from sb3_bcq.common.envs import unscale_action
+from sb3_bcq.common.envs import box_action_space, unscale_action
 from sb3_bcq.common.files import claimed_output
 from sb3_bcq.common.progress import progress
 from sb3_bcq.datasets.behavioral import NOISE_STREAM, check_env
@@ -55,6 +56,7 @@ def _collect(
     :return: the buffer, the per-transition extras (simulator states, ``random_action`` flags) and the state spec
     """
     env = check_env(env_id)
+    action_space = box_action_space(env)
     spec = describe(env)
     buffer = ReplayBuffer(size, env.observation_space, env.action_space, device="cpu", n_envs=1)
     states = SimStateBuffer(spec, size, 1) if spec.restorable else None
@@ -65,7 +67,7 @@ def _collect(
         if states is not None:
             states.record(step, 0, capture(env, spec))
         scaled, random_action[step] = choose(obs)
-        next_obs, reward, terminated, truncated, _ = env.step(unscale_action(env.action_space, scaled))
+        next_obs, reward, terminated, truncated, _ = env.step(unscale_action(action_space, scaled))
         done = terminated or truncated
         buffer.add(
             obs[None],
@@ -202,7 +204,7 @@ def make_noisy_expert(
     with claimed_output(out, overwrite, folder=True):
         model, env_id, expert_provenance, path = load_expert(expert, env_id, rank)
         rng = _rng(seed)
-        action_dim = int(np.prod(model.action_space.shape))
+        action_dim = get_action_dim(model.action_space)
 
         def choose(obs: np.ndarray) -> tuple[np.ndarray, bool]:
             if rng.random() < random_action_prob:
@@ -252,7 +254,7 @@ def make_random(
     size, seed, out = positive_int("size", size), random_seed("seed", seed), pathlib.Path(out)
     with claimed_output(out, overwrite, folder=True):
         probe = check_env(env_id)
-        action_dim = int(np.prod(probe.action_space.shape))
+        action_dim = get_action_dim(probe.action_space)
         probe.close()
         rng = _rng(seed)
         buffer, extras, spec = _collect(

@@ -20,7 +20,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3 import DDPG
+from stable_baselines3 import TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
@@ -168,8 +168,9 @@ class _ConcurrentState:
             learner.save(folder / f"learner_{name}.zip")
         return {"histories": self.histories}
 
-    def load(self, folder: pathlib.Path, record: dict[str, Any], model: DDPG) -> None:
+    def load(self, folder: pathlib.Path, record: dict[str, Any], model: TD3) -> None:
         buffer = model.replay_buffer
+        assert buffer is not None  # SB3 makes it with the model
         for name in self.factories:
             # Built first for its class, env and device, then replaced by the checkpoint's learner (its networks,
             # optimizers and update count).
@@ -224,7 +225,7 @@ class _ConcurrentCallback(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
-        model = self.model
+        model = self.run.model  # the model this callback is attached to, as the DDPG it is
         # The same condition and count as SB3's OffPolicyAlgorithm.learn for the DDPG's own training.
         if not (model.num_timesteps > 0 and model.num_timesteps > model.learning_starts):
             return
@@ -232,7 +233,7 @@ class _ConcurrentCallback(BaseCallback):
         if gradient_steps <= 0:
             return
         for learner in self.state.learners.values():
-            if n_transitions(model.replay_buffer) >= learner.batch_size:
+            if n_transitions(self.run.replay_buffer) >= learner.batch_size:
                 learner.train(gradient_steps=gradient_steps, batch_size=learner.batch_size)
             learner.num_timesteps = model.num_timesteps
 
@@ -265,7 +266,7 @@ class ConcurrentResult:
     evaluations: dict[str, dict[str, list]]
     dataset: pathlib.Path
     learners: dict[str, BaseAlgorithm] = field(default_factory=dict)
-    model: DDPG | None = None
+    model: TD3 | None = None
 
 
 def _write_run(
@@ -300,7 +301,7 @@ def _write_run(
             if final[name]["timesteps"]:
                 _write_evaluations(tmp / name / "evaluations.npz", final[name])
         model_file = tmp / BEHAVIORAL / "model.zip"
-        write_dataset(tmp / "dataset", run.model.replay_buffer, provenance, run.extras(), model_file=model_file)
+        write_dataset(tmp / "dataset", run.replay_buffer, provenance, run.extras(), model_file=model_file)
         write_json(
             tmp / "run.json",
             {
@@ -402,10 +403,11 @@ def run_concurrent(
     )
     with claimed_output(out, overwrite, folder=True):
         state = _ConcurrentState(factories)
-        options = {"checkpoint_freq": checkpoint_freq, "resume": resume, "device": device}
-        run = BehavioralRun(out, config, behavioral, extra=state, **options)
+        run = BehavioralRun(
+            out, config, behavioral, checkpoint_freq=checkpoint_freq, resume=resume, device=device, extra=state
+        )
         run.setup()
-        state.build(run.model.replay_buffer)
+        state.build(run.replay_buffer)
         eval_seed = seed + EVAL_SEED_OFFSET
         extra_callbacks = as_callbacks(callback)
         for observer in extra_callbacks:

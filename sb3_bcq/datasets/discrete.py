@@ -23,7 +23,7 @@ from __future__ import annotations
 import os
 import pathlib
 import tempfile
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -125,6 +125,7 @@ def make_discrete_env(env_id: str, seed: int | None = None) -> VecEnv:
     except gym.error.Error as error:
         advice = " (Atari games need ale-py: pip install -e '.[atari]')" if "NoFrameskip" in env_id else ""
         raise ValueError(f"unknown env id {env_id!r}: {error}{advice}") from None
+    env: VecEnv
     if atari:
         env = VecTransposeImage(
             VecFrameStack(make_atari_env(env_id, n_envs=1, seed=seed, wrapper_kwargs=ATARI_WRAPPER_KWARGS), FRAME_STACK)
@@ -159,7 +160,7 @@ def _evaluate(model: DQN, env_id: str, seed: int, n_eval_episodes: int) -> dict[
     """Greedy returns over ``n_eval_episodes`` on an env seeded ``seed + 100`` (unclipped: Monitor's)."""
     env = make_discrete_env(env_id, seed + EVAL_SEED_OFFSET)
     try:
-        record = evaluate(model, env, n_eval_episodes, deterministic=True)  # type: ignore[arg-type]
+        record = evaluate(model, env, n_eval_episodes, deterministic=True)
     finally:
         env.close()
     return {"n_episodes": n_eval_episodes, "env_seed": seed + EVAL_SEED_OFFSET, **record}
@@ -270,13 +271,15 @@ def collect_discrete(
     if not 0.0 <= low_noise_epsilon <= random_action_prob:
         raise ValueError(f"low_noise_epsilon must lie in [0, random_action_prob], got {low_noise_epsilon}")
     env = make_discrete_env(env_id, seed)
-    n_actions = int(env.action_space.n)  # type: ignore[attr-defined]
+    assert isinstance(env.action_space, spaces.Discrete)  # make_discrete_env refused any other
+    n_actions = int(env.action_space.n)
     rng = np.random.default_rng([seed, NOISE_STREAM])
     buffer = ReplayBuffer(size, env.observation_space, env.action_space, device="cpu", n_envs=1)
     random_action = np.zeros(size, dtype=bool)
     low_noise_episode = np.zeros(size, dtype=bool)
     env_returns: list[float] = []
-    obs = env.reset()
+    # make_discrete_env's observations are Boxes, which a VecEnv returns as arrays.
+    obs = cast(np.ndarray, env.reset())
     low_noise = rng.random() < low_noise_prob
     for step in progress(range(size), desc="discrete", disable=not progress_bar, unit="step"):
         # The authors' order: a noisy episode's extra random action first, then the low-noise policy's own.
@@ -287,7 +290,8 @@ def collect_discrete(
             action = np.array([rng.integers(n_actions)])
         else:
             action = model.predict(obs, deterministic=True)[0]
-        next_obs, reward, done, infos = env.step(action)
+        step_obs, reward, done, infos = env.step(action)
+        next_obs = cast(np.ndarray, step_obs)
         real_next = infos[0]["terminal_observation"][None] if done[0] else next_obs
         buffer.add(obs, real_next, action, reward, done, infos)
         if done[0]:
@@ -349,7 +353,8 @@ def make_discrete(
     else:
         if env_id is None:
             raise ValueError("training a DQN needs env_id (--env)")
-        model, behavioral = train_behavioral_dqn(env_id, steps, seed, dqn_kwargs, progress_bar, device)  # type: ignore[arg-type]
+        assert steps is not None  # exactly one of steps and expert, checked above
+        model, behavioral = train_behavioral_dqn(env_id, steps, seed, dqn_kwargs, progress_bar, device)
     behavioral["evaluation"] = _evaluate(model, env_id, seed, n_eval_episodes) if n_eval_episodes > 0 else None
     behavioral["file"] = MODEL_NAME
     if low_noise_epsilon is None:

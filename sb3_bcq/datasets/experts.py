@@ -160,7 +160,7 @@ def train_experts(
             )
         else:
             selection = "best final evaluation return (deterministic, evaluation env seeded seed + 100)"
-        index = {
+        index: dict[str, Any] = {
             "env_id": env_id,
             "steps": steps,
             "n_seeds": n_seeds,

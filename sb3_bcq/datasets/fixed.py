@@ -88,7 +88,7 @@ def make_fixed(
         model_file = run.partial / MODEL_NAME
         run.partial.mkdir(parents=True, exist_ok=True)  # a run without checkpoints has not made it yet
         run.model.save(model_file)
-        buffer = run.model.replay_buffer
+        buffer = run.replay_buffer
         write_dataset(out, buffer, provenance, run.extras(), overwrite=overwrite, model_file=model_file)
         run.finish()
     return DatasetResult(out, json.loads((out / PROVENANCE_NAME).read_text()), run.model)

@@ -6,8 +6,10 @@ A dataset folder holds
   ``model.load_replay_buffer(path)`` and ``BCQ(..., replay_buffer=path)`` read it. **Loading a pickle executes
   code**: only load ``.pkl`` files you made or trust.
 - ``replay_buffer.npz``: the same buffer without any pickle (arrays plus a JSON header, read with
-  ``allow_pickle=False``), with the per-transition simulator states as extra arrays. Use it for data from elsewhere;
-  ``BCQ(..., replay_buffer=folder)`` reads this one when both are present.
+  ``allow_pickle=False``; :mod:`sb3_bcq.common.npz`), with the per-transition simulator states as extra arrays.
+  Observations of every space SB3's buffers hold go in it (Box, images included, Discrete, MultiDiscrete,
+  MultiBinary; a Dict of those as one array per key, read back into a ``DictReplayBuffer``). Use it for data from
+  elsewhere; ``BCQ(..., replay_buffer=folder)`` reads this one when both are present.
 - ``provenance.json``: where the data came from (env, kind, size, noise, seeds, behavioural model, package
   versions) and the statistics of the complete episodes it contains.
 - ``behavioral_model.zip`` (``fixed`` datasets): the DDPG that collected the data.

@@ -10,7 +10,9 @@ that :func:`~sb3_bcq.datasets.load_dataset` returns (:mod:`sb3_bcq.common.minari
 **Out.** :func:`export_minari` writes one of our dataset folders as a Minari dataset with Minari's own
 ``create_dataset_from_buffers`` (no jax needed): each env column of the buffer, read in chronological order, is
 cut into episodes at every ``done`` and wherever a transition's next observation is not the following one's
-observation (so that every transition is kept as it is). Actions go out in the env's units; the simulator states
+observation (so that every transition is kept as it is). Observations go out as Minari stores them: a Dict
+dataset's as a dict per key, a Discrete one as one number per step; images unencoded (no JPEG), so that the
+transitions come back exactly. Actions go out in the env's units; the simulator states
 and every other per-transition extra go out as per-step infos (one row per step: the state before its action, as
 D4RL's ``infos/qpos``); our provenance goes into the metadata (``sb3_bcq_provenance``); the reference scores are
 the random policy's average return (measured by Minari, 100 episodes by default, or given) and the behavioural
@@ -41,6 +43,7 @@ from sb3_bcq.common.envs import unscale_action
 from sb3_bcq.common.evaluation import ReferenceScores
 from sb3_bcq.common.files import building
 from sb3_bcq.common.minari_source import MINARI_PREFIX, import_minari, minari_folder, minari_name, read_minari
+from sb3_bcq.common.observations import observation_space_problem
 from sb3_bcq.datasets.imported import imported_dataset, minari_reference_scores
 from sb3_bcq.datasets.io import Dataset, load_dataset
 from sb3_bcq.datasets.simstate import MUJOCO
@@ -62,7 +65,8 @@ def load_minari(dataset_id_or_path: str | os.PathLike, download: bool = False) -
         them, Minari's own record, and our provenance when we exported it), ``sim_states`` when the infos hold
         ``qpos`` and ``qvel``
     :raises FileNotFoundError: the id is not in the local cache (the error says how to download it)
-    :raises DatasetError: not a dataset of Box spaces, or values that fail the checks (non-finite...)
+    :raises DatasetError: actions not of a Box, observations of a space SB3's buffers cannot hold (Tuple, Text...),
+        or values that fail the checks (non-finite...)
     """
     name = minari_name(str(dataset_id_or_path))
     data = read_minari(name, download)
@@ -88,19 +92,45 @@ def load_minari(dataset_id_or_path: str | os.PathLike, download: bool = False) -
 # Out
 
 
-def _episode_slices(obs: np.ndarray, next_obs: np.ndarray, dones: np.ndarray) -> list[tuple[int, int]]:
+def _episode_slices(
+    obs: dict[str | None, np.ndarray], next_obs: dict[str | None, np.ndarray], dones: np.ndarray
+) -> list[tuple[int, int]]:
     """
     Chronological transitions of one env column cut into episodes: after every ``done``, and wherever a next
     observation is not the following observation (a cut that a Minari episode, T + 1 observations, cannot span).
 
+    :param obs: the observations by Dict key (None: a flat space's one array)
+    :param next_obs: the next observations, keyed alike
+    :param dones: the done flags
     :return: (start, stop) pairs covering every transition
     """
     size = len(dones)
-    flat_next, flat_obs = next_obs.reshape(size, -1), obs.reshape(size, -1)
-    chained = np.all(flat_next[:-1] == flat_obs[1:], axis=1)
+    chained = np.ones(max(size - 1, 0), dtype=bool)
+    for key, values in obs.items():
+        flat_next, flat_obs = next_obs[key].reshape(size, -1), values.reshape(size, -1)
+        chained &= np.all(flat_next[:-1] == flat_obs[1:], axis=1)
     ends = np.flatnonzero((dones[:-1] > 0.5) | ~chained) + 1
     bounds = [0, *ends.tolist(), size]
     return list(itertools.pairwise(bounds))
+
+
+def _minari_observations(space: spaces.Space, values: dict[str | None, np.ndarray]) -> Any:
+    """Observations as Minari stores them: a Discrete value as one number (SB3's (1,) dropped), a Dict as a dict."""
+
+    def one(subspace: spaces.Space, array: np.ndarray) -> np.ndarray:
+        return array.reshape(len(array)) if isinstance(subspace, spaces.Discrete) else array
+
+    if isinstance(space, spaces.Dict):
+        return {key: one(subspace, values[key]) for key, subspace in space.spaces.items()}
+    return one(space, values[None])
+
+
+def _column_observations(buffer: Any, name: str, order: np.ndarray, column: int) -> dict[str | None, np.ndarray]:
+    """One env column's observations (``observations`` or ``next_observations``) in ``order``, by Dict key."""
+    values = getattr(buffer, name)
+    if isinstance(values, dict):
+        return {key: array[order, column] for key, array in values.items()}
+    return {None: values[order, column]}
 
 
 def _episode_buffers(data: Dataset) -> list[Any]:
@@ -110,12 +140,15 @@ def _episode_buffers(data: Dataset) -> list[Any]:
     buffer = data.buffer
     if not isinstance(buffer.action_space, spaces.Box):
         raise DatasetError(f"export-minari writes datasets of Box actions, this one has {buffer.action_space}")
+    problem = observation_space_problem(buffer.observation_space)
+    if problem is not None:
+        raise DatasetError(f"export-minari cannot write observations of {buffer.observation_space}: {problem}")
     rows = buffer.buffer_size if buffer.full else buffer.pos
     order = np.roll(np.arange(rows), -buffer.pos) if buffer.full else np.arange(rows)
     episodes = []
     for column in range(buffer.n_envs):
-        obs = buffer.observations[order, column]
-        next_obs = buffer.next_observations[order, column]
+        obs = _column_observations(buffer, "observations", order, column)
+        next_obs = _column_observations(buffer, "next_observations", order, column)
         dones = buffer.dones[order, column]
         timeouts = buffer.timeouts[order, column] if buffer.handle_timeout_termination else np.zeros_like(dones)
         actions = unscale_action(buffer.action_space, buffer.actions[order, column])
@@ -123,9 +156,11 @@ def _episode_buffers(data: Dataset) -> list[Any]:
         extras = {name: np.asarray(values)[flat_index] for name, values in data.extras.items()}
         for start, stop in _episode_slices(obs, next_obs, dones):
             span = slice(start, stop)
+            # T + 1 observations: the episode's s, then the last transition's s'.
+            observations = {key: np.concatenate([obs[key][span], next_obs[key][stop - 1 : stop]]) for key in obs}
             episodes.append(
                 EpisodeBuffer(
-                    observations=np.concatenate([obs[span], next_obs[stop - 1 : stop]]),
+                    observations=_minari_observations(buffer.observation_space, observations),
                     actions=actions[span],
                     rewards=buffer.rewards[order, column][span],
                     terminations=(dones[span] > 0.5) & (timeouts[span] < 0.5),

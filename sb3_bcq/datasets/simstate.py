@@ -14,7 +14,7 @@ the simulator state *before* the action and how far into its episode it was (the
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -66,13 +66,16 @@ def describe(env: gym.Env) -> SimStateSpec:
     try:
         from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
     except ImportError:  # mujoco not installed: no env can be a MujocoEnv
-        MujocoEnv = ()  # type: ignore[assignment,misc]
-    if MujocoEnv and isinstance(base, MujocoEnv):
-        if base.model.na > 0:
-            return SimStateSpec(
-                False, None, reason=f"the MuJoCo model has {base.model.na} actuator activations, which are not stored"
-            )
-        return SimStateSpec(True, MUJOCO, int(base.model.nq), int(base.model.nv))
+        pass
+    else:
+        if isinstance(base, MujocoEnv):
+            if base.model.na > 0:
+                return SimStateSpec(
+                    False,
+                    None,
+                    reason=f"the MuJoCo model has {base.model.na} actuator activations, which are not stored",
+                )
+            return SimStateSpec(True, MUJOCO, int(base.model.nq), int(base.model.nv))
     if type(base).__name__ in _CLASSIC_STATE_ENVS:
         # Both keep state = (position, velocity), one coordinate each.
         return SimStateSpec(True, CLASSIC, 1, 1)
@@ -99,7 +102,7 @@ def capture(env: gym.Env, spec: SimStateSpec) -> tuple[np.ndarray, np.ndarray, i
     :param spec: its :func:`describe` result (restorable)
     :return: ``(qpos, qvel, elapsed_steps)``; elapsed_steps counts the steps already taken in the episode
     """
-    base = env.unwrapped
+    base: Any = env.unwrapped  # a MujocoEnv (data) or a classic-control env (state), as spec.kind says
     if spec.kind == MUJOCO:
         qpos, qvel = base.data.qpos.copy(), base.data.qvel.copy()
     else:
@@ -122,14 +125,15 @@ def restore(env: gym.Env, qpos: np.ndarray, qvel: np.ndarray, elapsed_steps: int
     spec = describe(env)
     if not spec.restorable:
         raise ValueError(f"the simulator state of {env.spec.id if env.spec else env} cannot be restored: {spec.reason}")
-    base = env.unwrapped
+    base: Any = env.unwrapped  # a MujocoEnv (set_state) or a classic-control env (state), as spec.kind says
     if spec.kind == MUJOCO:
         base.set_state(np.asarray(qpos, dtype=np.float64), np.asarray(qvel, dtype=np.float64))
     else:
         base.state = np.concatenate([qpos, qvel]).astype(np.asarray(base.state).dtype)
     limit = _time_limit(env)
     if limit is not None:
-        limit._elapsed_steps = int(elapsed_steps)
+        # gymnasium types the counter by the None it holds before the first reset; it is an int from then on.
+        cast(Any, limit)._elapsed_steps = int(elapsed_steps)
 
 
 class SimStateRecorder(gym.Wrapper):

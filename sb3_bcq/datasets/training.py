@@ -11,10 +11,12 @@ import io
 import os
 import pathlib
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 from stable_baselines3 import TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -72,13 +74,13 @@ class BestModelKeeper(BaseCallback):
         self._best_zip: bytes | None = None
         self._eval_env: DummyVecEnv | None = None
 
-    def evaluate(self, model: TD3) -> dict[str, Any]:
+    def evaluate(self, model: BaseAlgorithm) -> dict[str, Any]:
         """:return: the model's evaluation (:func:`~sb3_bcq.common.evaluation.evaluate`), seeded as every other"""
         if self._eval_env is None:
             self._eval_env = make_eval_env(self.env_id)
         return evaluate(model, self._eval_env, self.n_eval_episodes, self.seed)
 
-    def consider(self, model: TD3, step: int, evaluation: dict[str, Any], snapshot: bool = True) -> bool:
+    def consider(self, model: BaseAlgorithm, step: int, evaluation: dict[str, Any], snapshot: bool = True) -> bool:
         """
         Record an evaluation, and keep the model if it scores better than the kept one (ties keep the earlier).
 
@@ -106,7 +108,9 @@ class BestModelKeeper(BaseCallback):
         """Give ``model`` the kept model's parameters (policy and optimizers, SB3's ``set_parameters``)."""
         if self._best_zip is None:
             raise RuntimeError("no kept model to restore: the kept model is the model in place")
-        model.set_parameters(io.BytesIO(self._best_zip), exact_match=True, device=model.device)
+        # What set_parameters does with a file, here with the bytes in memory (its annotation names only paths).
+        _, parameters, _ = load_from_zip_file(io.BytesIO(self._best_zip), device=model.device)
+        model.set_parameters(parameters, exact_match=True, device=model.device)
 
     def _on_step(self) -> bool:
         step = int(self.model.num_timesteps)
@@ -229,8 +233,16 @@ def train_behavioral(
         more = {"keep_best": True, "eval_freq": keeper.eval_freq, "n_eval_episodes": n_eval_episodes}
     config = run_config(env_id, behavioral, kind="behavioral", steps=steps, seed=seed, **more)
     with claimed_output(out, overwrite, folder=False):
-        options = {"checkpoint_freq": checkpoint_freq, "resume": resume, "device": device}
-        run = BehavioralRun(out, config, behavioral, record_states=False, extra=keeper, **options)
+        run = BehavioralRun(
+            out,
+            config,
+            behavioral,
+            checkpoint_freq=checkpoint_freq,
+            resume=resume,
+            device=device,
+            record_states=False,
+            extra=keeper,
+        )
         try:
             run.setup()
             run.learn([*([keeper] if keeper is not None else []), *as_callbacks(callback)], progress_bar)
@@ -271,7 +283,8 @@ def train_behavioral(
             "versions": package_versions(),
             "created": utc_now(),
         }
-        run.model.behavioral_provenance = jsonable(provenance)  # saved in the .zip, restored by DDPG.load
+        # An attribute of our own on SB3's model: saved in the .zip, restored by DDPG.load.
+        cast(Any, run.model).behavioral_provenance = jsonable(provenance)
         check_output(out, overwrite, folder=False)
         with atomic_path(out) as tmp:
             run.model.save(tmp)

@@ -16,37 +16,25 @@ from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, S
 
 from sb3_bcq.common.buffers import DatasetSource
 from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
+from sb3_bcq.common.offline_arguments import optional_env
 from sb3_bcq.discrete_bcq.policies import (
     CnnPolicy,
     DiscreteBCQNetwork,
     DiscreteBCQPolicy,
     MlpPolicy,
+    MultiInputPolicy,
     constrained_argmax,
 )
 
 
 class DiscreteBCQ(OfflineAlgorithm, OffPolicyAlgorithm):
-    """
-    Discrete BCQ: a Q-network Q_θ with a target copy Q_θ', and a generative model G_ω(a | s) of the dataset's
-    actions (a softmax head), trained from a fixed dataset. Q-learning is restricted to the actions that G_ω finds
-    likely enough relative to the most likely one: the batch-constrained set {a : G_ω(a|s) / max_â G_ω(â|s) > τ}.
-
-    - Target (Algorithm 1): a' = argmax over that set at s' of the *online* Q_θ(s', ·), evaluated by the target:
-      y = r + γ (1 - d) Q_θ'(s', a'), d = 1 only at a real terminal state (a time-limit end bootstraps).
-    - Q objective: the Huber loss of Q_θ(s, a) - y (as DQN).
-    - Imitation objective: the negative log-likelihood of the dataset's action under G_ω, plus ``logit_weight``
-      (1e-2) times the mean square of the imitation logits. The paper calls G_ω "a standard supervised learning"
-      model; the logit penalty is the authors' code's.
-    - Acting: the same thresholded argmax of Q_θ at s.
-
-    The two objectives are summed and minimised by one optimizer over the one network, as in the authors' code
-    (on images the two heads share the convolutional trunk). The target follows θ' ← τ θ + (1 - τ) θ' every
-    ``target_update_interval`` gradient steps: τ = 0.005 every step is the authors' setting outside Atari, and
-    τ = 1 every 8000 steps (a hard copy) their Atari setting.
-
-    Offline: ``learn(total_timesteps)`` runs that many gradient steps on the dataset and never steps the env,
-    which only evaluation callbacks use; ``train(gradient_steps, batch_size)`` may be called from outside on a
-    buffer that another agent is filling.
+    r"""
+    Discrete BCQ, Section 4 and Algorithm 1 of Fujimoto, Conti, Ghavamzadeh & Pineau, "Benchmarking Batch Deep
+    Reinforcement Learning Algorithms" (2019): a Q-network :math:`Q_\theta` with a target copy and an imitation head
+    :math:`G_\omega(a \mid s)`, trained from a fixed dataset, Q-learning and acting restricted to the actions with
+    :math:`G_\omega(a \mid s) / \max_{\hat a} G_\omega(\hat a \mid s) > \tau`. ``learn(n)`` runs n gradient
+    steps and never steps the env. The objectives and the deviations from the authors' code
+    (https://github.com/sfujim/BCQ, ``discrete_BCQ/``) are on the documentation's Discrete BCQ page.
 
     :param policy: the policy (``"MlpPolicy"``, ``"CnnPolicy"`` or a
         :class:`~sb3_bcq.discrete_bcq.policies.DiscreteBCQPolicy` subclass)
@@ -58,10 +46,11 @@ class DiscreteBCQ(OfflineAlgorithm, OffPolicyAlgorithm):
     :param learning_rate: Adam learning rate (3e-4, the authors' non-Atari setting; Atari: 6.25e-5 with Adam
         ``eps=1.5e-4`` through ``policy_kwargs["optimizer_kwargs"]``); a schedule is accepted
     :param batch_size: mini-batch size (64; Atari: 32)
-    :param tau: target update rate τ (0.005; Atari: 1, a hard copy)
-    :param gamma: discount factor γ (0.99)
-    :param threshold: τ of the action set, G(a|s) / max_â G(â|s) > threshold (0.3); 0 gives (double) DQN's
-        argmax over every action, values near 1 behavioural cloning's most likely action
+    :param tau: target update rate :math:`\tau` (0.005; Atari: 1, a hard copy)
+    :param gamma: discount factor :math:`\gamma` (0.99)
+    :param threshold: :math:`\tau` of the action set,
+        :math:`G(a \mid s) / \max_{\hat a} G(\hat a \mid s) >` ``threshold`` (0.3); 0 gives (double) DQN's argmax
+        over every action, values near 1 behavioural cloning's most likely action
     :param target_update_interval: gradient steps between target updates (1; Atari: 8000)
     :param logit_weight: weight of the mean squared imitation logits in the loss (1e-2, the authors' code)
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
@@ -75,7 +64,11 @@ class DiscreteBCQ(OfflineAlgorithm, OffPolicyAlgorithm):
     :param _init_setup_model: build the networks at construction (SB3's load passes False)
     """
 
-    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy, "CnnPolicy": CnnPolicy}
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
     offline_action_space = spaces.Discrete
     policy: DiscreteBCQPolicy
     q_net: DiscreteBCQNetwork
@@ -103,7 +96,7 @@ class DiscreteBCQ(OfflineAlgorithm, OffPolicyAlgorithm):
     ) -> None:
         super().__init__(
             policy,
-            env,  # type: ignore[arg-type]
+            optional_env(env),
             learning_rate,
             batch_size=batch_size,
             tau=tau,
@@ -120,8 +113,7 @@ class DiscreteBCQ(OfflineAlgorithm, OffPolicyAlgorithm):
             raise ValueError(f"target_update_interval must be positive, got {target_update_interval}")
         if logit_weight < 0:
             raise ValueError(f"logit_weight must be non-negative, got {logit_weight}")
-        self.policy_kwargs = {**self.policy_kwargs}  # the caller's dict stays theirs
-        if self.policy_kwargs.setdefault("threshold", threshold) != threshold:
+        if self.policy_kwargs.get("threshold", threshold) != threshold:
             raise ValueError(
                 f"policy_kwargs threshold={self.policy_kwargs['threshold']!r} contradicts threshold={threshold!r}"
             )
@@ -137,15 +129,20 @@ class DiscreteBCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         # On a GPU every host read of a loss waits for the device; the check moves to the device when it can.
         self._use_deferred_checks([self.policy.optimizer] if self.device.type == "cuda" and fused else None)
 
+    def _policy_arguments(self) -> dict[str, Any]:
+        return {"threshold": self.threshold}
+
     def _create_aliases(self) -> None:
         self.q_net = self.policy.q_net
         self.q_net_target = self.policy.q_net_target
 
     def target(self, data: ReplayBufferSamples) -> th.Tensor:
-        """
-        The batch-constrained double-Q target of Algorithm 1: a' = argmax_{a : G(a|s')/max_â G(â|s') > τ} Q_θ(s', a)
-        with the online network, then y = r + γ (1 - d) Q_θ'(s', a'); d excludes time-limit ends.
+        r"""
+        The batch-constrained double-Q target of Algorithm 1:
+        :math:`a' = \operatorname{argmax}_{a : G(a \mid s') / \max_{\hat a} G(\hat a \mid s') > \tau} Q_\theta(s', a)`
+        with the online network, then :math:`y = r + \gamma (1 - d) Q_{\theta'}(s', a')`; d excludes time-limit ends.
 
+        :param data: the mini-batch
         :return: y, shape (batch, 1), without gradient
         """
         with th.no_grad():
@@ -155,10 +152,11 @@ class DiscreteBCQ(OfflineAlgorithm, OffPolicyAlgorithm):
             return data.rewards + (1.0 - data.dones) * self.gamma * q_target.gather(1, next_actions)
 
     def q_loss(self, q_values: th.Tensor, actions: th.Tensor, target: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """
-        The Q objective of Section 4: the Huber loss l_κ (κ = 1) of Q_θ(s, a) - y, averaged over the mini-batch.
+        r"""
+        The Q objective of Section 4: the Huber loss :math:`l_\kappa` (κ = 1) of :math:`Q_\theta(s, a) - y`, averaged
+        over the mini-batch.
 
-        :param q_values: Q_θ(s, ·), (batch, n_actions)
+        :param q_values: :math:`Q_\theta(s, \cdot)`, (batch, n_actions)
         :param actions: the dataset's actions, (batch, 1) int64
         :param target: y, (batch, 1)
         :return: the loss and Q_θ(s, a), (batch, 1)
@@ -167,21 +165,23 @@ class DiscreteBCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         return F.smooth_l1_loss(taken, target), taken
 
     def imitation_loss(self, logits: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """
-        G_ω's objective: -log G_ω(a | s) of the dataset's action (a cross-entropy) averaged over the mini-batch,
-        plus ``logit_weight`` × the mean squared logit (the authors' code), which keeps the logits from growing
-        without bound on actions the dataset always takes.
+        r"""
+        :math:`G_\omega`'s objective: :math:`-\log G_\omega(a \mid s)` of the dataset's action (a cross-entropy)
+        averaged over the mini-batch, plus ``logit_weight`` × the mean squared logit (the authors' code), which keeps
+        the logits from growing without bound on actions the dataset always takes.
 
         :param logits: imitation logits at s, (batch, n_actions)
         :param actions: the dataset's actions, (batch, 1) int64
+        :return: the loss
         """
         return F.cross_entropy(logits, actions.squeeze(1)) + self.logit_weight * logits.pow(2).mean()
 
     def update_target(self) -> None:
-        """θ' ← τ θ + (1 - τ) θ' every ``target_update_interval`` gradient steps (τ = 1: a hard copy)."""
+        r""":math:`\theta' \leftarrow \tau \theta + (1 - \tau) \theta'` every ``target_update_interval`` gradient
+        steps (τ = 1: a hard copy)."""
         # The step in progress is gradient step _n_updates + 1: the loop counts it once the step returns.
         if (self._n_updates + 1) % self.target_update_interval == 0:
-            self._polyak(self.q_net.parameters(), self.q_net_target.parameters(), self.tau)
+            self._polyak(self.q_net, self.q_net_target, self.tau)
 
     @property
     def _optimizers(self) -> list[th.optim.Optimizer]:

@@ -14,11 +14,13 @@ from typing import Any
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.preprocessing import preprocess_obs
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, create_mlp
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor, create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_bcq.common.errors import SpaceError
 from sb3_bcq.common.policies import OfflinePolicy
 
 MLP_NET_ARCH = [256, 256]  # the authors' FC network (Box2D / toy problems)
@@ -29,12 +31,25 @@ class NatureConvTrunk(BaseFeaturesExtractor):
     """
     The convolutional layers of the Nature DQN (Mnih et al., 2015): 32 8×8 filters of stride 4, 64 4×4 of stride
     2, 64 3×3 of stride 1, each followed by a ReLU, then flattened (3136 features for 84×84 frames). Unlike SB3's
-    ``NatureCNN`` it stops before the fully connected layer: each head of Discrete BCQ has its own.
+    ``NatureCNN`` it stops before the fully connected layer by default: each head of Discrete BCQ has its own.
+    Given ``features_dim`` (SB3's ``features_extractor_kwargs=dict(features_dim=...)``), it ends as ``NatureCNN``
+    does, with a shared linear layer of that size and a ReLU.
 
     :param observation_space: a channel-first image space (SB3 transposes channel-last images before the policy)
+    :param features_dim: the size of a shared linear layer after the convolutions (None: none, the authors' network)
+    :param normalized_image: the images are floats already in [0, 1] (SB3's ``NatureCNN`` flag): their dtype is not
+        checked
     """
 
-    def __init__(self, observation_space: spaces.Box) -> None:
+    def __init__(
+        self, observation_space: spaces.Box, features_dim: int | None = None, normalized_image: bool = False
+    ) -> None:
+        if not is_image_space(observation_space, check_channels=False, normalized_image=normalized_image):
+            raise SpaceError(
+                f"the Nature DQN's convolutions read images (a uint8 Box of 3 dimensions, channels first or last), "
+                f"got {observation_space}; for other observations use MlpPolicy, for float images already in [0, 1] "
+                "pass normalize_images=False and features_extractor_kwargs=dict(normalized_image=True)"
+            )
         channels = observation_space.shape[0]
         cnn = nn.Sequential(
             nn.Conv2d(channels, 32, kernel_size=8, stride=4),
@@ -46,45 +61,82 @@ class NatureConvTrunk(BaseFeaturesExtractor):
             nn.Flatten(),
         )
         with th.no_grad():
-            features_dim = cnn(th.zeros(1, *observation_space.shape)).shape[1]
-        super().__init__(observation_space, features_dim)
+            n_flatten = cnn(th.zeros(1, *observation_space.shape)).shape[1]
+        if features_dim is not None and features_dim < 1:
+            raise ValueError(f"features_dim must be positive, got {features_dim}")
+        super().__init__(observation_space, n_flatten if features_dim is None else features_dim)
         self.cnn = cnn
+        self.linear = (
+            nn.Identity() if features_dim is None else nn.Sequential(nn.Linear(n_flatten, features_dim), nn.ReLU())
+        )
 
     def forward(self, observations: th.Tensor) -> th.Tensor:
-        return self.cnn(observations)
+        return self.linear(self.cnn(observations))
 
 
-class DiscreteBCQNetwork(nn.Module):
+class DiscreteBCQNetwork(BasePolicy):
     """
     Q_θ(s, ·) and the logits of G_ω(· | s) over a shared features extractor (a flattener for vectors, the Nature
-    convolutional trunk for images), each head an MLP with ``net_arch`` hidden layers.
+    convolutional trunk for images), each head an MLP with ``net_arch`` hidden layers. A policy of its own, as
+    SB3's DQN ``QNetwork`` is: ``predict`` acts with the batch-constrained argmax, ``save`` and ``load`` keep it.
 
+    :param observation_space: observation space
+    :param action_space: action space (Discrete)
     :param features_extractor: the shared trunk
-    :param n_actions: the number of actions
+    :param features_dim: its output size
     :param net_arch: hidden layers of each head
     :param activation_fn: hidden activation
+    :param normalize_images: divide image observations by 255
+    :param threshold: τ of the action set that ``predict`` chooses from (:func:`constrained_argmax`)
     """
+
+    action_space: spaces.Discrete
+    features_extractor: BaseFeaturesExtractor
 
     def __init__(
         self,
+        observation_space: spaces.Space,
+        action_space: spaces.Discrete,
         features_extractor: BaseFeaturesExtractor,
-        n_actions: int,
+        features_dim: int,
         net_arch: list[int],
         activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        threshold: float = 0.3,
     ) -> None:
-        super().__init__()
-        self.features_extractor = features_extractor
-        features_dim = features_extractor.features_dim
+        super().__init__(
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
+        )
+        self.features_dim = features_dim
+        self.net_arch = net_arch
+        self.activation_fn = activation_fn
+        self.threshold = threshold
+        n_actions = int(action_space.n)
         self.q_head = nn.Sequential(*create_mlp(features_dim, n_actions, net_arch, activation_fn))
         self.imitation_head = nn.Sequential(*create_mlp(features_dim, n_actions, net_arch, activation_fn))
 
-    def forward(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    def forward(self, obs: PyTorchObs) -> tuple[th.Tensor, th.Tensor]:
         """
-        :param obs: preprocessed observations (batch, *obs_shape)
+        :param obs: observations as stored in the dataset ``(batch, *obs_shape)``, or a dict of them
         :return: Q(s, ·) and the imitation logits, each (batch, n_actions)
         """
-        features = self.features_extractor(obs)
+        features = self.extract_features(obs, self.features_extractor)
         return self.q_head(features), self.imitation_head(features)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
+        q_values, logits = self(observation)
+        return constrained_argmax(q_values, logits, self.threshold).reshape(-1)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            features_extractor=self.features_extractor,
+            features_dim=self.features_dim,
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            threshold=self.threshold,
+        )
+        return data
 
 
 def allowed_actions(logits: th.Tensor, threshold: float) -> th.Tensor:
@@ -139,6 +191,7 @@ class DiscreteBCQPolicy(OfflinePolicy):
         ``eps=1.5e-4``)
     """
 
+    action_space: spaces.Discrete
     q_net: DiscreteBCQNetwork
     q_net_target: DiscreteBCQNetwork
     default_net_arch: list[int] = MLP_NET_ARCH
@@ -159,28 +212,46 @@ class DiscreteBCQPolicy(OfflinePolicy):
     ) -> None:
         super().__init__(
             observation_space,
-            action_space,  # type: ignore[arg-type]
+            action_space,
             features_extractor_class,
             features_extractor_kwargs,
             normalize_images=normalize_images,
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
         )
+        if not normalize_images and issubclass(self.features_extractor_class, NatureConvTrunk):
+            # As SB3 does for its NatureCNN: images the policy does not normalise are not checked as uint8 ones.
+            self.features_extractor_kwargs = {**self.features_extractor_kwargs, "normalized_image": True}
         if not 0.0 <= threshold < 1.0:
             raise ValueError(f"threshold must lie in [0, 1) (the most likely action must pass), got {threshold}")
         self.threshold = threshold
+        if net_arch is not None and (
+            not isinstance(net_arch, list | tuple) or not all(isinstance(size, int) for size in net_arch)
+        ):
+            # As SB3's DQN: one list of hidden sizes, used by both heads (SB3's dict form names actor and critic).
+            raise ValueError(f"DiscreteBCQ's net_arch is a list of hidden layer sizes for each head, got {net_arch!r}")
         self.net_arch = list(net_arch) if net_arch is not None else list(self.default_net_arch)
         self.activation_fn = activation_fn
         self._build(lr_schedule)
 
     def _make_network(self) -> DiscreteBCQNetwork:
-        n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
-        return DiscreteBCQNetwork(self.make_features_extractor(), n_actions, self.net_arch, self.activation_fn)
+        extractor = self.make_features_extractor()
+        return DiscreteBCQNetwork(
+            self.observation_space,
+            self.action_space,
+            extractor,
+            extractor.features_dim,
+            self.net_arch,
+            self.activation_fn,
+            self.normalize_images,
+            self.threshold,
+        )
 
     def _build(self, lr_schedule: Schedule) -> None:
         self.q_net = self._make_network()
+        # The target owns its copy of the extractor, in evaluation mode (batch normalisation reads its statistics).
         self.q_net_target = self._frozen_copy(self.q_net, self._make_network())
-        self.q_net_target.train(False)
+        self.q_net_target.set_training_mode(False)
         self.optimizer = self._make_optimizer(self.q_net, lr_schedule)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -192,20 +263,17 @@ class DiscreteBCQPolicy(OfflinePolicy):
         """
         Q(s, ·) and the imitation logits of the online network (or of the target network).
 
-        :param obs: raw observations (batch, *obs_shape), as stored in the dataset
+        :param obs: observations as stored in the dataset ``(batch, *obs_shape)``, or a dict of them
         :param target: read the target network instead
         :return: two (batch, n_actions) tensors
         """
-        network = self.q_net_target if target else self.q_net
-        return network(preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images))
+        return (self.q_net_target if target else self.q_net)(obs)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        assert isinstance(observation, th.Tensor)
-        q_values, logits = self.heads(observation)
-        return constrained_argmax(q_values, logits, self.threshold).squeeze(1)
+        return self.q_net._predict(observation, deterministic)
 
     def set_training_mode(self, mode: bool) -> None:
-        self.q_net.train(mode)
+        self.q_net.set_training_mode(mode)
         self.training = mode
 
 
@@ -258,5 +326,31 @@ class DiscreteBCQCnnPolicy(DiscreteBCQPolicy):
         )
 
 
+class DiscreteBCQMultiInputPolicy(DiscreteBCQPolicy):
+    """
+    :class:`DiscreteBCQPolicy` for Dict observations: SB3's ``CombinedExtractor`` (a CNN per image, a flattener
+    per vector) shared by the two heads.
+
+    :param observation_space: a Dict space
+    :param action_space: action space (Discrete)
+    :param lr_schedule: learning rate schedule of the optimizer
+    :param features_extractor_class: the shared trunk (``CombinedExtractor``)
+    :param kwargs: the other arguments of :class:`DiscreteBCQPolicy`
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.Discrete,
+        lr_schedule: Schedule,
+        features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(
+            observation_space, action_space, lr_schedule, features_extractor_class=features_extractor_class, **kwargs
+        )
+
+
 MlpPolicy = DiscreteBCQPolicy
 CnnPolicy = DiscreteBCQCnnPolicy
+MultiInputPolicy = DiscreteBCQMultiInputPolicy

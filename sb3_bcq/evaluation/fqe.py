@@ -17,10 +17,11 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
+from stable_baselines3.common.type_aliases import DictReplayBufferSamples, GymEnv, ReplayBufferSamples, Schedule
 
 from sb3_bcq.common.buffers import DatasetSource, LoadedDataset, TensorDataset, read_dataset
 from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
+from sb3_bcq.common.offline_arguments import optional_env
 from sb3_bcq.evaluation.models import load_model
 from sb3_bcq.evaluation.policies import EvaluatedPolicy, FQEPolicy, MlpPolicy
 
@@ -45,6 +46,16 @@ def episode_starts(buffer: ReplayBuffer) -> np.ndarray:
     after_end = np.roll(dones, 1, axis=0)  # row t: whether row t - 1 ended an episode
     after_end[buffer.pos % rows if buffer.full else 0] = True  # the oldest row
     return np.flatnonzero(after_end.reshape(-1))
+
+
+def _tensor_rows(rows: ReplayBufferSamples | DictReplayBufferSamples) -> ReplayBufferSamples:
+    """The rows of a dataset whose observations are one tensor: FQE's networks (``MlpPolicy``) and the evaluated
+    policy's batched call read no Dict observations, which are refused by name."""
+    if isinstance(rows, DictReplayBufferSamples):
+        raise ValueError(
+            "FQE evaluates on datasets of Box, Discrete, MultiDiscrete or MultiBinary observations, not Dict"
+        )
+    return rows
 
 
 def _same_key(cached: tuple[TensorDataset, Any], current: tuple[TensorDataset, Any]) -> bool:
@@ -98,48 +109,29 @@ class FQEEstimate:
 
 
 class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
-    """
-    Fitted Q Evaluation (Le, Voloshin & Yue 2019, Algorithm 3): the value Q^π of a fixed policy π, learned from a
-    fixed dataset of another policy's transitions. Each iteration k regresses Q_k(s, a) onto
-    y = r + γ (1 - d) Q_{k-1}(s', π(s')) (line 3, with d = 1 only at a real terminal state: a time-limit end
-    bootstraps, as everywhere in this package), and the estimate is Q_K(s₀, π(s₀)) at the initial states.
+    r"""
+    Fitted Q Evaluation, Algorithm 3 of Le, Voloshin & Yue, "Batch Policy Learning under Constraints" (ICML 2019):
+    the value :math:`Q^\pi` of a fixed policy π, learned from a dataset of another policy's transitions. Each
+    iteration regresses :math:`Q_k(s, a)` onto :math:`y = r + \gamma (1 - d) Q_{k-1}(s', \pi(s'))` (d = 1 only at a
+    real terminal state), here ``target_update_interval`` gradient steps against a target network, and the estimate
+    is :math:`Q_K(s_0, \pi(s_0))` at the dataset's initial states. ``predict`` follows π (env units), so that an
+    ``EvalCallback`` reports π's returns. How many steps it needs, and how π's actions are computed and cached: the
+    documentation's FQE page.
 
-    The paper solves each iteration's regression to the end before forming the next targets. Here Q_{k-1} is a
-    target network Q_θ' and each regression is ``target_update_interval`` (K) gradient steps of Adam on
-    mini-batches, warm-started from the last: ``tau=1`` copies θ into θ' after each such block (one iteration of
-    Algorithm 3, approximately solved); ``tau < 1`` moves θ' toward θ instead (a soft target). Each iteration
-    multiplies what is left of the initial Q's error by γ (the Bellman operator's contraction), so after t gradient
-    steps about exp(-τ (1 - γ) t / K) of it remains: with the defaults (τ = 1, K = 20, γ = 0.99) 10k steps leave
-    exp(-5) < 1% (that rate was measured on Pendulum for K = 20 and 100, and soft τ = 0.01 to 0.05). A slower
-    schedule (K = 100 and a learning rate of 1e-4, d3rlpy's) needs that many times more steps. These defaults are
-    not the paper's, which fits any regressor to convergence.
-
-    **π's actions.** π is any model or policy of ours, any SB3 model or policy, or any object with SB3's
-    ``predict`` (see :class:`~sb3_bcq.evaluation.policies.EvaluatedPolicy`); its actions at the batch's next
-    states are computed in one batched call. With ``deterministic=True`` (the default) π is asked for its
-    deterministic action, a function of the state: π(s') is then computed once for every next state of the dataset
-    and cached. For BCQ that is Eq. 9 with the policy's fixed set of 100 latent draws (saved with the model), for
-    VAE-BC the decoder at z = 0, for SAC the squashed mean, for a classifier its most likely action.
-    ``deterministic=False`` evaluates the stochastic policy instead (BCQ as the paper acts, with fresh latents at
-    every call; VAE-BC with prior latents; SAC's samples): π(s') is drawn afresh for every mini-batch, so each target
-    carries one sample a' ~ π(·|s'), whose expectation is the target of the stochastic policy, E_{a'~π} Q'(s', a').
-    Nothing is cached then.
-
-    ``predict`` follows π (env units), so that an ``EvalCallback`` on an FQE run reports π's returns, and
-    :class:`~sb3_bcq.evaluation.true_values.TrueValueEstimator` follows π while it reads FQE's own Q
-    (``policy.q_value``) beside (:func:`sb3_bcq.evaluate.true_values`).
-
-    :param policy: the policy to evaluate (see above), or the path of a saved model of ours (an SB3 ``.zip``,
-        loaded with :func:`sb3_bcq.evaluation.load_model`)
+    :param policy: the policy to evaluate: any model or policy of ours, any SB3 model or policy, any object with
+        SB3's ``predict`` (:class:`~sb3_bcq.evaluation.policies.EvaluatedPolicy`), or the path of a saved model
+        (an SB3 ``.zip``, loaded with :func:`sb3_bcq.evaluation.load_model`)
     :param replay_buffer: the dataset: an SB3 ``ReplayBuffer``, the path of a ``.pkl``/``.npz``, or a dataset
         folder. Never modified.
     :param env: the env (or its id), for its spaces only (None: the dataset's)
-    :param learning_rate: Adam learning rate of Q_θ (1e-3); a schedule is accepted
+    :param learning_rate: Adam learning rate of :math:`Q_\theta` (1e-3); a schedule is accepted
     :param batch_size: mini-batch size (256)
-    :param tau: target update rate: 1 copies Q_θ into Q_θ' every ``target_update_interval`` steps (the default)
-    :param gamma: discount factor γ (0.99, as the package's algorithms)
+    :param tau: target update rate: 1 copies :math:`Q_\theta` into :math:`Q_{\theta'}` every
+        ``target_update_interval`` steps (the default); below 1, a soft update at each of them
+    :param gamma: discount factor :math:`\gamma` (0.99, as the package's algorithms)
     :param target_update_interval: K, gradient steps per iteration of Algorithm 3, between target updates (20)
-    :param deterministic: evaluate π's deterministic action (True) or the stochastic policy (False), see above
+    :param deterministic: evaluate π's deterministic action (True: π(s') computed once per next state and cached)
+        or the stochastic policy (False: π(s') drawn afresh for every mini-batch, one sample per target)
     :param q_policy: FQE's networks (``"MlpPolicy"`` or a :class:`~sb3_bcq.evaluation.policies.FQEPolicy`
         subclass)
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
@@ -180,18 +172,19 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
+        network_class: str | type[BasePolicy] = q_policy
         if isinstance(policy, type) and issubclass(policy, BasePolicy):
             # SB3's load() rebuilds the algorithm as cls(policy=<the saved network class>, ...): here that is FQE's
             # own network class, and the evaluated policy is attached afterwards (FQE.load(..., policy=...)).
-            q_policy, policy = policy, None
+            network_class, policy = policy, None
         elif isinstance(policy, str | os.PathLike):
             self.evaluated_path = str(policy)
             policy = load_model(policy, device=device)
         if target_update_interval < 1:
             raise ValueError(f"target_update_interval must be positive, got {target_update_interval}")
         super().__init__(
-            q_policy,
-            env,  # type: ignore[arg-type]
+            network_class,
+            optional_env(env),
             learning_rate,
             batch_size=batch_size,
             tau=tau,
@@ -279,7 +272,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         """The dataset's transitions in order, in chunks of ``_CHUNK`` rows."""
         size = len(dataset)
         return [
-            dataset.gather(th.arange(start, min(start + _CHUNK, size), device=self.device))
+            _tensor_rows(dataset.gather(th.arange(start, min(start + _CHUNK, size), device=self.device)))
             for start in range(0, size, _CHUNK)
         ]
 
@@ -324,7 +317,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         """Algorithm 3's next iteration: θ' ← τ θ + (1 - τ) θ' every ``target_update_interval`` gradient steps."""
         # The step in progress is gradient step _n_updates + 1: the loop counts it once the step returns.
         if (self._n_updates + 1) % self.target_update_interval == 0:
-            self._polyak(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+            self._polyak(self.critic, self.critic_target, self.tau)
 
     @property
     def _optimizers(self) -> list[th.optim.Optimizer]:
@@ -333,7 +326,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
     def _sample_batch(self, dataset: TensorDataset, batch_size: int) -> tuple[ReplayBufferSamples, th.Tensor]:
         """A mini-batch and π's actions at its next states (:meth:`next_actions`)."""
         index = dataset.draw(batch_size)
-        data = dataset.gather(index)
+        data = _tensor_rows(dataset.gather(index))
         return data, self.next_actions(dataset, index, data.next_observations)
 
     def _train_step(self, batch: tuple[ReplayBufferSamples, th.Tensor]) -> dict[str, th.Tensor]:
@@ -350,7 +343,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         """
         Q_θ at given pairs, or at (s, π(s)) when no actions are given.
 
-        :param obs: raw observations (n, *obs_shape)
+        :param obs: raw observations ``(n, *obs_shape)``
         :param actions: actions in the dataset's convention (scaled, or indices), or None for π's
         :return: (n,) float64
         """
@@ -399,7 +392,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         raise TypeError("FQE has no policy of its own to export: export the evaluated model (its .zip) instead")
 
     @classmethod
-    def load(  # type: ignore[override]
+    def load(
         cls,
         path: str | pathlib.Path | Any,
         env: GymEnv | None = None,
@@ -426,7 +419,7 @@ class FQE(OfflineAlgorithm, OffPolicyAlgorithm):
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         if policy is not None:
             model.set_policy(policy)
-        return model  # type: ignore[return-value]
+        return model
 
     def _excluded_save_params(self) -> list[str]:
         return [

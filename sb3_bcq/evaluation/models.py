@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import difflib
 import os
+import pathlib
 from typing import Any
 
 import torch as th
@@ -90,4 +91,4 @@ def load_model(path: str | os.PathLike, algo: str | None = None, device: th.devi
     extra: dict[str, Any] = {}
     if issubclass(cls, OffPolicyAlgorithm) and not is_offline(cls):
         extra["buffer_size"] = 1
-    return cls.load(path, device=device, **extra)
+    return cls.load(pathlib.Path(path), device=device, **extra)

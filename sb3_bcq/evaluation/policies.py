@@ -153,6 +153,8 @@ class DiscreteQNetwork(nn.Module):
     :param activation_fn: hidden activation
     """
 
+    optimizer: th.optim.Optimizer  # set by FQEPolicy, as SB3 sets its networks' optimizers
+
     def __init__(
         self, features_dim: int, n_actions: int, net_arch: list[int], activation_fn: type[nn.Module] = nn.ReLU
     ) -> None:
@@ -184,7 +186,8 @@ class FQEPolicy(OfflinePolicy):
     :param optimizer_kwargs: its keyword arguments (default for Adam: ``fused=True``)
     """
 
-    critic: nn.Module
+    action_space: spaces.Box | spaces.Discrete
+    critic: ContinuousCritic | DiscreteQNetwork
     critic_target: nn.Module
 
     def __init__(
@@ -202,7 +205,7 @@ class FQEPolicy(OfflinePolicy):
     ) -> None:
         super().__init__(
             observation_space,
-            action_space,  # type: ignore[arg-type]
+            action_space,
             features_extractor_class,
             features_extractor_kwargs,
             normalize_images=normalize_images,
@@ -214,16 +217,18 @@ class FQEPolicy(OfflinePolicy):
         self.discrete = isinstance(action_space, spaces.Discrete)
         self._build(lr_schedule)
 
-    def _make_critic(self) -> nn.Module:
-        if self.discrete:
-            n_actions = int(self.action_space.n)  # type: ignore[attr-defined]
+    def _make_critic(self) -> ContinuousCritic | DiscreteQNetwork:
+        if isinstance(self.action_space, spaces.Discrete):
+            n_actions = int(self.action_space.n)
             return DiscreteQNetwork(self.features_extractor.features_dim, n_actions, self.net_arch, self.activation_fn)
+        # Each critic owns its extractor: the target's is a copy, frozen with it, never the online critic's.
+        extractor = self.make_features_extractor()
         return ContinuousCritic(
             self.observation_space,
-            self.action_space,  # type: ignore[arg-type]
+            self.action_space,
             net_arch=self.net_arch,
-            features_extractor=self.features_extractor,
-            features_dim=self.features_extractor.features_dim,
+            features_extractor=extractor,
+            features_dim=extractor.features_dim,
             activation_fn=self.activation_fn,
             normalize_images=self.normalize_images,
             n_critics=1,
@@ -231,7 +236,7 @@ class FQEPolicy(OfflinePolicy):
         )
 
     def _build(self, lr_schedule: Schedule) -> None:
-        # The flattener has no parameters, so one instance serves both networks.
+        # The discrete critics read the policy's extractor (`features`); the continuous ones own theirs.
         self.features_extractor = self.make_features_extractor()
         self.critic = self._make_critic()
         self.critic_target = self._frozen_copy(self.critic, self._make_critic())

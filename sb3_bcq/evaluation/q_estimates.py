@@ -41,7 +41,7 @@ def q_estimate(model: BaseAlgorithm, obs: np.ndarray, actions: np.ndarray) -> np
     Q(s, a) of any algorithm of the package, one value per pair.
 
     :param model: BCQ, an offline (or online) DDPG/TD3/SAC, or the discretized DQN
-    :param obs: observations (batch, *obs_shape), raw as the buffer stores them
+    :param obs: observations ``(batch, *obs_shape)``, raw as the buffer stores them
     :param actions: actions scaled to [-1, 1] (batch, action_dim), as the buffer stores them
     :return: (batch,) float64, or None for an algorithm without a value function (BC, VAE-BC)
     """

@@ -24,7 +24,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_bcq.common.buffers import n_transitions
-from sb3_bcq.common.envs import scale_action, unscale_action
+from sb3_bcq.common.envs import box_action_space, scale_action, unscale_action
 from sb3_bcq.common.evaluation import paper_deterministic
 from sb3_bcq.evaluation.q_estimates import VALUE_STREAM, buffer_pairs, q_estimate, sample_indices
 
@@ -59,9 +59,9 @@ def rollout_returns(
     terminates, is truncated by its time limit, or has taken ``max_steps`` steps. One call of ``act`` per step serves
     every env still running.
 
-    :param act: batched policy, observations (k, *obs_shape) -> actions (k, *action_shape) in the env's units
+    :param act: batched policy, observations ``(k, *obs_shape)`` -> actions ``(k, *action_shape)`` in the env's units
     :param envs: the envs, each already in its start state
-    :param first_actions: (n, *action_shape) the first action of each env, in the env's units
+    :param first_actions: ``(n, *action_shape)`` the first action of each env, in the env's units
     :param gamma: discount factor
     :param max_steps: cut each rollout after this many steps (None: to the episode's end)
     :return: discounted returns (n,), steps taken (n,), first rewards (n,)
@@ -79,7 +79,7 @@ def rollout_returns(
     step = 0
     while active.any():
         running = np.flatnonzero(active)
-        for j in running:
+        for j in running.tolist():
             obs, reward, terminated, truncated, _ = envs[j].step(actions[j])
             returns[j] += discount[j] * float(reward)
             if step == 0:
@@ -98,7 +98,7 @@ def rollout_returns(
 
 @dataclass
 class TrueValue:
-    """
+    r"""
     One true-value estimate.
 
     :param kind: ``"restored"`` (buffer pairs, restored simulator) or ``"start_state"`` (the fallback)
@@ -106,8 +106,8 @@ class TrueValue:
     :param lengths: steps of each rollout
     :param q: Q at the same pairs (restored) or at (s₀, π(s₀)) (start_state); None without a value function
     :param indices: the buffer pairs (restored), empty for the fallback
-    :param replay_error: max |r replayed − r stored| of the first steps (restored; NaN for the fallback): how
-        faithfully the restored simulator reproduces the dataset
+    :param replay_error: :math:`\max |r_{replayed} - r_{stored}|` of the first steps (restored; NaN for the
+        fallback): how faithfully the restored simulator reproduces the dataset
     """
 
     kind: str
@@ -226,7 +226,9 @@ class TrueValueEstimator:
         envs = self.envs
         for env, index in zip(envs, indices, strict=True):
             self.restore(env, int(index))
-        first = np.stack([unscale_action(env.action_space, action) for env, action in zip(envs, scaled, strict=True)])
+        first = np.stack(
+            [unscale_action(box_action_space(env), action) for env, action in zip(envs, scaled, strict=True)]
+        )
         returns, lengths, first_rewards = rollout_returns(act, envs, first, gamma, self.max_steps)
         replay_error = float(np.max(np.abs(first_rewards - rewards.astype(np.float64))))
         return TrueValue(RESTORED, returns, lengths, q_estimate(model, obs, scaled), indices, replay_error)
@@ -238,7 +240,9 @@ class TrueValueEstimator:
         base = self.seed + 10_000 * self.n_estimates
         obs = np.stack([env.reset(seed=base + i)[0] for i, env in enumerate(envs)])
         first = act(obs)
-        scaled = np.stack([scale_action(env.action_space, action) for env, action in zip(envs, first, strict=True)])
+        scaled = np.stack(
+            [scale_action(box_action_space(env), action) for env, action in zip(envs, first, strict=True)]
+        )
         returns, lengths, _ = rollout_returns(act, envs, first, gamma, self.max_steps)
         return TrueValue(START_STATE, returns, lengths, q_estimate(model, obs, scaled))
 

@@ -27,11 +27,12 @@ import pathlib
 import sys
 import types
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from sb3_bcq.common.buffers import load_buffer, n_transitions
@@ -214,7 +215,8 @@ def run(
         model = AuthorBCQ(code, dataset, seed)
         model._total_timesteps = iterations
         callback = ProtocolCallback(out, env_id=env_id, dataset=dataset, **settings)
-        callback.init_callback(model)  # type: ignore[arg-type]
+        # AuthorBCQ stands in for an SB3 model: it has what ProtocolCallback reads of one.
+        callback.init_callback(cast(BaseAlgorithm, model))
         # The author's train() runs a block of iterations at once: blocks end at every step a record is due.
         freqs = [settings[key] for key in ("eval_freq", "value_freq", "true_value_freq") if settings[key]]
         block = math.gcd(*freqs) if freqs else iterations

@@ -12,6 +12,7 @@ import pathlib
 import shutil
 from typing import Any
 
+from sb3_bcq.common.buffers import NPZ_NAME
 from sb3_bcq.common.files import exclusive_lock, read_json, write_json
 from sb3_bcq.experiments.planning import Task
 
@@ -41,16 +42,22 @@ def missing_outputs(task: Task, folder: pathlib.Path) -> list[str]:
         models = list((folder / "zoo" / params["algo"]).glob(f"*/{params['env_id']}.zip"))
         missing = [name for name in wanted if not (folder / name).is_file()]
         return missing + ([] if models else [f"zoo/{params['algo']}/*/{params['env_id']}.zip"])
+    # A dataset is its provenance and its arrays: a copy holding only the small files has the first alone.
+    dataset = ["dataset/provenance.json", f"dataset/{NPZ_NAME}"]
     wanted = {
-        "fixed_data": ["dataset/provenance.json"],
-        "imitation_data": ["dataset/provenance.json"],
-        "noisy_data": ["dataset/provenance.json"],
-        "random_data": ["dataset/provenance.json"],
+        "fixed_data": dataset,
+        "imitation_data": dataset,
+        "noisy_data": dataset,
+        "random_data": dataset,
         "expert": [f"seed_{params.get('seed')}.zip"],
         "experts": ["experts/experts.json"],
         "concurrent": ["concurrent/run.json"],
         "author_train": ["author.json", *(["evaluations.npz"] if params.get("protocol", {}).get("eval_freq") else [])],
     }[task.kind]
+    if task.kind == "experts":
+        # The experts the datasets are collected with, as the index names them.
+        index = read_json(folder / "experts" / "experts.json") or {}
+        wanted += [f"experts/{name}" for name in index.get("kept", [])]
     return [name for name in wanted if not (folder / name).exists()]
 
 

@@ -7,8 +7,10 @@ datasets module's ``*.partial`` checkpoints and the protocol logs they resume wi
 from its last checkpoint; an offline run restarts). Every task is its own subprocess (``python -m
 sb3_bcq.experiments task FOLDER``, :mod:`sb3_bcq.experiments.task`) that dies with its parent, holds the folder's
 lock while it runs, and writes only in its folder, so a crash affects that folder alone; attempts are counted in
-``attempts.json``. A finished task whose settings differ from the grid's (another scale, edited zoo configs) is an
-error, never silently mixed in.
+``attempts.json``. A finished task whose outputs are gone while an unfinished task needs them (a copy of the grid
+that keeps only the small files of finished runs, as a git repository does: ``results/.gitignore``) is run again
+first (:func:`outputs_to_remake`). A finished task whose settings differ from the grid's (another scale, edited zoo
+configs) is an error, never silently mixed in.
 
 **Backends.** ``local``: N worker threads, each running one task subprocess at a time (N = CPUs / num_cpus).
 ``ray``: each task a Ray task with its ``num_cpus``/``num_gpus``; ``--address`` joins a cluster (the grid folder
@@ -335,6 +337,31 @@ def check_finished(root: pathlib.Path, tasks: list[Task]) -> list[str]:
     return finished
 
 
+def outputs_to_remake(root: pathlib.Path, tasks: list[Task], finished: list[str]) -> dict[str, list[str]]:
+    """
+    The finished tasks to run again because an unfinished task needs outputs they no longer hold: a copy of a grid
+    that keeps only the small files of its finished runs (a git repository: see ``results/.gitignore``) has their
+    records, not their datasets; the dataset of a finished run that nothing unfinished needs is not remade.
+
+    :param root: the grid folder
+    :param tasks: the planned tasks
+    :param finished: the paths of the finished ones (:func:`check_finished`)
+    :return: for each task to remake, the outputs it lacks
+    """
+    by_path = {task.path: task for task in tasks}
+    done = set(finished)
+    remake: dict[str, list[str]] = {}
+    wanted = [task for task in tasks if task.path not in done]
+    while wanted:
+        for dep in wanted.pop().deps:
+            if dep in done and dep not in remake and dep in by_path:
+                missing = missing_outputs(by_path[dep], root / dep)
+                if missing:
+                    remake[dep] = missing
+                    wanted.append(by_path[dep])
+    return remake
+
+
 def run_grid(
     spec: GridSpec,
     root: str | os.PathLike,
@@ -394,7 +421,12 @@ def run_tasks(
     with exclusive_lock(root / GRID_LOCK_NAME) as grid_fd:
         if grid_fd is None:
             raise GridError(f"another grid process is running in {root}; wait for it or stop it first")
-        report = GridReport(root, tasks, skipped=check_finished(root, tasks))
+        finished_before = check_finished(root, tasks)
+        remake = outputs_to_remake(root, tasks, finished_before)
+        for path, missing in sorted(remake.items()):
+            log(f"  remake  {path}: an unfinished task needs its {', '.join(missing)}, absent from this copy")
+            (root / path / DONE_NAME).unlink()
+        report = GridReport(root, tasks, skipped=[path for path in finished_before if path not in remake])
         record_plan(root, tasks, spec)
         pending = {task.path: task for task in tasks if task.path not in report.skipped}
         if not pending:
@@ -539,6 +571,7 @@ __all__ = [
     "format_status",
     "grid_status",
     "make_backend",
+    "outputs_to_remake",
     "run_grid",
     "run_tasks",
     "task_command",

@@ -626,7 +626,7 @@ def estimate_wall_seconds(tasks: Sequence[Task], workers: int) -> float:
     if workers < 1:
         raise GridError(f"workers must be at least 1, got {workers}")
     pending = {task.path: task for task in tasks}
-    known, done = set(pending), set()
+    known, done = set(pending), set[str]()
     running: list[tuple[float, str]] = []
     now = 0.0
     while pending or running:

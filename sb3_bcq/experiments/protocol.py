@@ -28,7 +28,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_bcq.common.buffers import n_transitions
@@ -77,6 +79,12 @@ def _sim_states(dataset: Any) -> SimStates | None:
         return None
 
 
+def _replay_buffer(model: OffPolicyAlgorithm) -> ReplayBuffer:
+    """:return: a behavioural model's replay buffer, which SB3 makes with the model"""
+    assert model.replay_buffer is not None
+    return model.replay_buffer
+
+
 class ProtocolCallback(BaseCallback):
     """
     Appendix C's protocol for an offline run (one call per gradient step): evaluations, value estimates and true
@@ -108,6 +116,10 @@ class ProtocolCallback(BaseCallback):
         ``evaluations.npz`` stores them as ``ref_min_score`` and ``ref_max_score``.
     :param verbose: 1 prints each record
     """
+
+    # An offline model of SB3's kind, or the author's code (sb3_bcq.experiments.author_code.AuthorBCQ), which has
+    # what this callback reads of one.
+    model: Any
 
     def __init__(
         self,
@@ -193,6 +205,7 @@ class ProtocolCallback(BaseCallback):
         self._last_record = step
         model, buffer = self.model, self.model.replay_buffer
         if self.eval_env is not None and self._due(self.eval_freq):
+            assert self.eval_seed is not None  # set with eval_env, when training starts
             seed = self.eval_seed + len(self.evaluations)
             result = evaluate(model, self.eval_env, self.n_eval_episodes, seed, self.deterministic)
             self.evaluations.add(step, result["returns"], result["lengths"])
@@ -205,8 +218,9 @@ class ProtocolCallback(BaseCallback):
             if self.verbose:
                 print(f"[protocol] step {step}: return {result['mean_return']:.1f}")
         if self.has_q and self._due(self.value_freq):
-            mean, std = value_estimate(model, buffer, self.rng, self.value_batch_size)  # type: ignore[misc]
-            self.values.add_estimate(step, mean, std)
+            mean_std = value_estimate(model, buffer, self.rng, self.value_batch_size)
+            if mean_std is not None:  # has_q: it is not
+                self.values.add_estimate(step, *mean_std)
         if self.estimator is not None and self._due(self.true_value_freq):
             gamma = float(getattr(model, "gamma", DEFAULT_GAMMA))
             estimate = self.estimator.estimate(model, buffer, gamma, deterministic=self.deterministic)
@@ -237,6 +251,8 @@ class BehavioralProtocolCallback(BaseCallback):
     :param value_freq: value estimate every this many env steps (2500; 0: never)
     :param value_batch_size: pairs per value estimate (100)
     """
+
+    model: OffPolicyAlgorithm  # the behavioural DDPG
 
     def __init__(
         self,
@@ -273,7 +289,7 @@ class BehavioralProtocolCallback(BaseCallback):
             seed = self.seed + EVAL_SEED_OFFSET + len(self.evaluations)
             result = evaluate(self.model, self.eval_env, self.n_eval_episodes, seed)
             self.evaluations.add(step, result["returns"], result["lengths"])
-        buffer = self.model.replay_buffer
+        buffer = _replay_buffer(self.model)
         if self.value_freq and step % self.value_freq == 0 and n_transitions(buffer) > 0:
             estimate = value_estimate(self.model, buffer, self.rng, self.value_batch_size)
             if estimate is not None:
@@ -303,6 +319,8 @@ class ConcurrentProtocolCallback(ConcurrentObserver):
     :param n_true_value_pairs: pairs per true value (100)
     :param true_value_max_steps: cut true-value rollouts after this many steps (None: to the episode's end)
     """
+
+    model: OffPolicyAlgorithm  # the behavioural DDPG
 
     def __init__(
         self,
@@ -359,7 +377,7 @@ class ConcurrentProtocolCallback(ConcurrentObserver):
 
     def _on_step(self) -> bool:
         step = self.num_timesteps
-        buffer = self.model.replay_buffer
+        buffer = _replay_buffer(self.model)
         available = n_transitions(buffer)
         if step > self.max_steps or available == 0:
             return True

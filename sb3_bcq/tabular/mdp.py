@@ -20,6 +20,11 @@ import numpy as np
 #: Tolerance used when checking that probabilities are valid.
 _PROBABILITY_ATOL = 1e-10
 
+#: The default of the optional mask fields (``FiniteMDP.terminal``, ``Batch.dones``), "omitted": ``__post_init__``
+#: replaces it (or ``None``) by an all-``False`` mask of the right length. An array, so that the fields keep their
+#: array type; recognised by identity, so that an empty mask given on purpose is still checked.
+_OMITTED: np.ndarray = np.zeros(0, dtype=bool)
+
 
 @dataclass(frozen=True)
 class FiniteMDP:
@@ -36,7 +41,7 @@ class FiniteMDP:
     transitions: np.ndarray
     rewards: np.ndarray
     gamma: float
-    terminal: np.ndarray = field(default=None)  # type: ignore[assignment]
+    terminal: np.ndarray = field(default_factory=lambda: _OMITTED)
 
     def __post_init__(self) -> None:
         transitions = np.asarray(self.transitions, dtype=float)
@@ -51,7 +56,8 @@ class FiniteMDP:
             raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
         if np.any(transitions < 0) or not np.allclose(transitions.sum(axis=2), 1.0, atol=_PROBABILITY_ATOL):
             raise ValueError("each transitions[s, a] must be a probability distribution over next states")
-        terminal = np.zeros(n_states, dtype=bool) if self.terminal is None else np.asarray(self.terminal, dtype=bool)
+        omitted = self.terminal is None or self.terminal is _OMITTED
+        terminal = np.zeros(n_states, dtype=bool) if omitted else np.asarray(self.terminal, dtype=bool)
         if terminal.shape != (n_states,):
             raise ValueError(f"terminal must have shape ({n_states},), got {terminal.shape}")
         for t in np.flatnonzero(terminal):
@@ -211,14 +217,15 @@ class Batch:
     next_states: np.ndarray
     n_states: int
     n_actions: int
-    dones: np.ndarray = field(default=None)  # type: ignore[assignment]
+    dones: np.ndarray = field(default_factory=lambda: _OMITTED)
 
     def __post_init__(self) -> None:
         states = np.asarray(self.states, dtype=np.int64)
         actions = np.asarray(self.actions, dtype=np.int64)
         rewards = np.asarray(self.rewards, dtype=float)
         next_states = np.asarray(self.next_states, dtype=np.int64)
-        dones = np.zeros(len(states), dtype=bool) if self.dones is None else np.asarray(self.dones, dtype=bool)
+        omitted = self.dones is None or self.dones is _OMITTED
+        dones = np.zeros(len(states), dtype=bool) if omitted else np.asarray(self.dones, dtype=bool)
         shapes = {arr.shape for arr in (states, actions, rewards, next_states, dones)}
         if len(shapes) != 1 or states.ndim != 1:
             raise ValueError(f"batch arrays must be 1-D of one length, got shapes {shapes}")
@@ -253,8 +260,9 @@ class Batch:
         rows = list(tuples)
         terminal_set = set(terminal)
         columns = [np.array([row[i] for row in rows]) for i in range(4)] if rows else [np.zeros(0)] * 4
+        states, actions, rewards, next_states = columns
         dones = np.array([row[3] in terminal_set for row in rows], dtype=bool)
-        return cls(*columns, n_states=n_states, n_actions=n_actions, dones=dones)
+        return cls(states, actions, rewards, next_states, n_states=n_states, n_actions=n_actions, dones=dones)
 
     @classmethod
     def from_pairs(cls, mdp: FiniteMDP, pairs: Iterable[tuple[int, int]]) -> "Batch":

@@ -16,17 +16,15 @@ from stable_baselines3.td3.policies import Actor
 from sb3_bcq.baselines.bc.policies import BCPolicy, MlpPolicy
 from sb3_bcq.common.buffers import DatasetSource
 from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
+from sb3_bcq.common.offline_arguments import optional_env
 
 
 class BC(OfflineAlgorithm, OffPolicyAlgorithm):
     """
-    Behavioral cloning (Appendix D): "a feed-forward network with the default architecture and hyper-parameters,
-    trained with a mean-squared error reconstruction loss" — a deterministic 400-300 actor with a tanh output,
-    fitted to the dataset's actions (scaled to [-1, 1]) by Adam on mini-batches of 100. Rewards, next states and
-    terminals are not used.
-
-    Offline: ``learn(total_timesteps)`` runs that many gradient steps on the dataset and never steps the env;
-    ``train(gradient_steps, batch_size)`` may be called from outside on a buffer that another agent is filling.
+    Behavioral cloning, the baseline of Appendix D of Fujimoto, Meger & Precup (ICML 2019): "a feed-forward network
+    with the default architecture and hyper-parameters, trained with a mean-squared error reconstruction loss" — a
+    deterministic 400-300 actor with a tanh output, fitted to the dataset's actions (scaled to [-1, 1]) by Adam on
+    mini-batches of 100. Rewards, next states and terminals are not used. ``learn(n)`` runs n gradient steps.
 
     :param policy: the policy (``"MlpPolicy"`` or a :class:`~sb3_bcq.baselines.bc.policies.BCPolicy` subclass)
     :param env: the env (or its id) the policy acts in; used for its spaces and by evaluation callbacks, never
@@ -66,7 +64,7 @@ class BC(OfflineAlgorithm, OffPolicyAlgorithm):
     ) -> None:
         super().__init__(
             policy,
-            env,  # type: ignore[arg-type]
+            optional_env(env),
             learning_rate,
             batch_size=batch_size,
             policy_kwargs=policy_kwargs,
@@ -90,6 +88,10 @@ class BC(OfflineAlgorithm, OffPolicyAlgorithm):
         """
         The BC objective: the mean squared error between π(s) and the dataset's action a, averaged over action
         dimensions and the mini-batch.
+
+        :param obs: the mini-batch's observations
+        :param actions: their actions, scaled to [-1, 1]
+        :return: the loss
         """
         return F.mse_loss(self.actor(obs), actions)
 

@@ -34,6 +34,7 @@ class BCPolicy(OfflinePolicy):
     :param optimizer_kwargs: its keyword arguments (default for Adam: ``fused=True``, as BCQ)
     """
 
+    action_space: spaces.Box
     actor: Actor
 
     def __init__(
@@ -66,7 +67,7 @@ class BCPolicy(OfflinePolicy):
         self.features_extractor = self.make_features_extractor()  # the actor's, also behind features()
         self.actor = Actor(
             self.observation_space,
-            self.action_space,  # type: ignore[arg-type]
+            self.action_space,
             net_arch=self.net_arch,
             features_extractor=self.features_extractor,
             features_dim=self.features_extractor.features_dim,

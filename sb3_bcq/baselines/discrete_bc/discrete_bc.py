@@ -16,16 +16,15 @@ from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, S
 from sb3_bcq.baselines.discrete_bc.policies import CnnPolicy, DiscreteBCPolicy, MlpPolicy
 from sb3_bcq.common.buffers import DatasetSource
 from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
+from sb3_bcq.common.offline_arguments import optional_env
 
 
 class DiscreteBC(OfflineAlgorithm, OffPolicyAlgorithm):
-    """
-    Behavioural cloning for a Discrete action space: Discrete BCQ's imitation network G_ω(a | s) trained alone by
-    the cross-entropy of the dataset's actions (no logit penalty), acting with its most likely action. It is what
-    Discrete BCQ becomes as its threshold approaches 1. Rewards, next states and terminals are not used.
-
-    Offline: ``learn(total_timesteps)`` runs that many gradient steps on the dataset and never steps the env;
-    ``train(gradient_steps, batch_size)`` may be called from outside on a buffer that another agent is filling.
+    r"""
+    Behavioural cloning for a Discrete action space, a baseline of Fujimoto, Conti, Ghavamzadeh & Pineau (2019):
+    Discrete BCQ's imitation network :math:`G_\omega(a \mid s)` trained alone by the cross-entropy of the dataset's
+    actions (no logit penalty), acting with its most likely action: what Discrete BCQ becomes as its threshold
+    approaches 1. Rewards, next states and terminals are not used. ``learn(n)`` runs n gradient steps.
 
     :param policy: the policy (``"MlpPolicy"``, ``"CnnPolicy"`` or a
         :class:`~sb3_bcq.baselines.discrete_bc.policies.DiscreteBCPolicy` subclass)
@@ -66,7 +65,7 @@ class DiscreteBC(OfflineAlgorithm, OffPolicyAlgorithm):
     ) -> None:
         super().__init__(
             policy,
-            env,  # type: ignore[arg-type]
+            optional_env(env),
             learning_rate,
             batch_size=batch_size,
             policy_kwargs=policy_kwargs,
@@ -83,7 +82,7 @@ class DiscreteBC(OfflineAlgorithm, OffPolicyAlgorithm):
         """
         The cross-entropy -log G_ω(a | s) of the dataset's actions, averaged over the mini-batch.
 
-        :param obs: raw observations (batch, *obs_shape)
+        :param obs: raw observations ``(batch, *obs_shape)``
         :param actions: the dataset's actions, (batch, 1) as stored
         """
         return F.cross_entropy(self.policy.logits(obs), actions.long().squeeze(1))

@@ -33,6 +33,7 @@ class DiscreteBCPolicy(OfflinePolicy):
     :param optimizer_kwargs: its keyword arguments (default for Adam: ``fused=True``)
     """
 
+    action_space: spaces.Discrete
     classifier: nn.Sequential
     default_net_arch: list[int] = MLP_NET_ARCH
 
@@ -51,7 +52,7 @@ class DiscreteBCPolicy(OfflinePolicy):
     ) -> None:
         super().__init__(
             observation_space,
-            action_space,  # type: ignore[arg-type]
+            action_space,
             features_extractor_class,
             features_extractor_kwargs,
             normalize_images=normalize_images,
@@ -73,7 +74,7 @@ class DiscreteBCPolicy(OfflinePolicy):
 
     def logits(self, obs: th.Tensor) -> th.Tensor:
         """
-        :param obs: raw observations (batch, *obs_shape)
+        :param obs: raw observations ``(batch, *obs_shape)``
         :return: the logits of G_ω(· | s), (batch, n_actions)
         """
         return self.classifier(preprocess_obs(obs, self.observation_space, normalize_images=self.normalize_images))

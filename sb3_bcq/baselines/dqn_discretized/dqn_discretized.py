@@ -14,25 +14,18 @@ from stable_baselines3.common.utils import polyak_update
 
 from sb3_bcq.baselines.dqn_discretized.policies import DiscretizedDQNPolicy, MlpPolicy, QNetwork
 from sb3_bcq.common.buffers import DatasetSource
+from sb3_bcq.common.guarded_updates import running_statistics
 from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
+from sb3_bcq.common.offline_arguments import optional_env
 
 
 class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
     """
-    DQN over an independently discretized action space (Appendix D): each of the J action dimensions takes one of
-    ``n_bins`` values, a state-action pair (s, a) is the J state-sub-action pairs (s, a_j), and every one of them
-    is regressed toward the same target, the average over dimensions of the greedy target values (Eq. 17-18).
-    The dataset's continuous actions map to their nearest bins; the policy acts by argmax per dimension.
-
-    Where we read the paper: Eq. 17 writes (1/n) Σ_j Q_θ'(s', a'_j) with n undefined; the text says "the average
-    value of the target state-sub-action pairs", so we divide by J, the number of terms, with a'_j the greedy
-    sub-action of dimension j: y = r + γ (1/J) Σ_j max_b Q_θ'(s', b)_j. Eq. 18's squared error is used as written
-    (no Huber loss), summed over the J sub-actions and averaged over the mini-batch. Terminal s' cut the target as
-    in Eq. 12 (a time-limit end is not terminal). The target network follows θ' ← τθ + (1 - τ)θ' every step
-    (Table 1), not DQN's periodic copy.
-
-    Offline: ``learn(total_timesteps)`` runs that many gradient steps on the dataset and never steps the env;
-    ``train(gradient_steps, batch_size)`` may be called from outside on a buffer that another agent is filling.
+    DQN over an independently discretized action space, the baseline of Appendix D (Eq. 17-18) of Fujimoto, Meger &
+    Precup (ICML 2019): each of the J action dimensions takes one of ``n_bins`` values, and each state-sub-action
+    pair is regressed toward one target, the average over dimensions of the greedy target values. The dataset's
+    actions map to their nearest bins; the policy acts by argmax per dimension. ``learn(n)`` runs n gradient steps
+    and never steps the env. How we read Eq. 17's undefined n: the documentation's Baselines page.
 
     :param policy: the policy (``"MlpPolicy"`` or a :class:`DiscretizedDQNPolicy` subclass)
     :param env: the env (or its id) the policy acts in; used for its spaces and by evaluation callbacks, never
@@ -77,7 +70,7 @@ class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
     ) -> None:
         super().__init__(
             policy,
-            env,  # type: ignore[arg-type]
+            optional_env(env),
             learning_rate,
             batch_size=batch_size,
             tau=tau,
@@ -101,9 +94,11 @@ class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
         self.q_net_target = self.policy.q_net_target
 
     def target(self, data: ReplayBufferSamples) -> th.Tensor:
-        """
-        Eq. 17: y = r + γ (1/J) Σ_j max_b Q_θ'(s', b)_j, and y = r at terminal s' (Eq. 12).
+        r"""
+        Eq. 17: :math:`y = r + \gamma \frac{1}{J} \sum_j \max_b Q_{\theta'}(s', b)_j`, and y = r at terminal s'
+        (Eq. 12).
 
+        :param data: the mini-batch
         :return: y, shape (batch, 1)
         """
         with th.no_grad():
@@ -112,11 +107,12 @@ class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
             return data.rewards + (1.0 - data.dones) * self.gamma * greedy
 
     def dqn_loss(self, data: ReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
-        """
-        Eq. 18: Σ_i (y - Q_θ(s, a_i))² over the J sub-actions of each transition, a_i the nearest bin of the
-        dataset's action in dimension i; averaged over the mini-batch.
+        r"""
+        Eq. 18: :math:`\sum_i (y - Q_\theta(s, a_i))^2` over the J sub-actions of each transition, :math:`a_i` the
+        nearest bin of the dataset's action in dimension i; averaged over the mini-batch.
 
-        :return: the loss and the sub-action values Q_θ(s, a_i), shape (batch, J)
+        :param data: the mini-batch
+        :return: the loss and the sub-action values :math:`Q_\theta(s, a_i)`, shape (batch, J)
         """
         target = self.target(data)
         values = self.q_net(self.policy.features(data.observations))  # (batch, J, n_bins)
@@ -125,8 +121,10 @@ class DiscretizedDQN(OfflineAlgorithm, OffPolicyAlgorithm):
         return (target - taken).pow(2).sum(dim=1).mean(), taken
 
     def update_target(self) -> None:
-        """θ' ← τ θ + (1 - τ) θ' (Table 1's target update rate)."""
+        r""":math:`\theta' \leftarrow \tau \theta + (1 - \tau) \theta'` (Table 1's target update rate);
+        batch-normalisation statistics copied, as SB3's DQN."""
         polyak_update(self.q_net.parameters(), self.q_net_target.parameters(), self.tau)
+        polyak_update(running_statistics(self.q_net), running_statistics(self.q_net_target), 1.0)
 
     @property
     def _optimizers(self) -> list[th.optim.Optimizer]:

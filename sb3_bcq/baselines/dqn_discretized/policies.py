@@ -146,7 +146,7 @@ class DiscretizedDQNPolicy(OfflinePolicy):
         bins, (1/J) Σ_j Q_θ(s, a_j) — the quantity Eq. 17 bootstraps from, here at the given action instead of the
         greedy one.
 
-        :param obs: observations (batch, *obs_shape)
+        :param obs: observations ``(batch, *obs_shape)``
         :param actions: scaled actions (batch, J)
         :return: (batch, 1)
         """

@@ -75,7 +75,8 @@ class VAEBCPolicy(OfflinePolicy):
         self.activation_fn = activation_fn
         self.latent_dim = latent_dim if latent_dim is not None else 2 * get_action_dim(action_space)
         self.latent_clip = latent_clip
-        self.log_std_bounds = tuple(log_std_bounds)
+        low, high = log_std_bounds
+        self.log_std_bounds = (low, high)
         self.vae_weight_decay = vae_weight_decay
         for name, value in (("latent_clip", latent_clip), ("vae_weight_decay", vae_weight_decay)):
             if value < 0:
@@ -93,7 +94,7 @@ class VAEBCPolicy(OfflinePolicy):
             self.net_arch,
             self.activation_fn,
             self.latent_clip,
-            self.log_std_bounds,  # type: ignore[arg-type]
+            self.log_std_bounds,
         )
         self.vae.optimizer = self._make_optimizer(self.vae, lr_schedule, weight_decay=self.vae_weight_decay)
 

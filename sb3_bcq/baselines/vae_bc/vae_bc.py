@@ -7,6 +7,7 @@ from __future__ import annotations
 from typing import Any, ClassVar, Literal
 
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
@@ -15,19 +16,17 @@ from sb3_bcq.baselines.vae_bc.policies import MlpPolicy, VAEBCPolicy
 from sb3_bcq.bcq.policies import VAE
 from sb3_bcq.common.buffers import DatasetSource
 from sb3_bcq.common.offline import OFFLINE_BASE_ARGUMENTS, OfflineAlgorithm
-from sb3_bcq.common.vae import check_vae_weights, vae_loss
+from sb3_bcq.common.offline_arguments import optional_env
+from sb3_bcq.common.vae import check_vae_weights, reconstruction_weights, vae_loss
 
 
 class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
-    """
-    VAE-BC (Appendix D): "implemented and trained exactly as G_ω defined for BCQ" — BCQ's VAE, trained on the
-    dataset's (s, a) pairs by the loss BCQ uses (Eq. 13-16, :func:`sb3_bcq.common.vae.vae_loss`), with the same
-    defaults (400-300, J = 2 × action dimension, λ = 1/J, Adam 1e-3, batch 100). It acts with the decoder at a
-    clipped prior latent (z = 0 when deterministic, see :class:`~sb3_bcq.baselines.vae_bc.policies.VAEBCPolicy`).
-    Rewards, next states and terminals are not used.
-
-    Offline: ``learn(total_timesteps)`` runs that many gradient steps on the dataset and never steps the env;
-    ``train(gradient_steps, batch_size)`` may be called from outside on a buffer that another agent is filling.
+    r"""
+    VAE-BC, the baseline of Appendix D of Fujimoto, Meger & Precup (ICML 2019): "implemented and trained exactly as
+    :math:`G_\omega` defined for BCQ" — BCQ's VAE, trained on the dataset's (s, a) pairs by the loss BCQ uses
+    (Eq. 13-16, :func:`sb3_bcq.common.vae.vae_loss`) with the same defaults, acting with the decoder at a clipped
+    prior latent (z = 0 when deterministic, see :class:`~sb3_bcq.baselines.vae_bc.policies.VAEBCPolicy`). Rewards,
+    next states and terminals are not used. ``learn(n)`` runs n gradient steps.
 
     :param policy: the policy (``"MlpPolicy"`` or a :class:`~sb3_bcq.baselines.vae_bc.policies.VAEBCPolicy`
         subclass)
@@ -40,6 +39,9 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
     :param kl_weight: λ of Eq. 15, the weight of the KL term (None: 1/J with J the latent dimension, Appendix D)
     :param vae_reconstruction: the squared reconstruction error averaged (``"mean"``, the author's code) or summed
         (``"sum"``) over action dimensions, as BCQ's (:func:`sb3_bcq.common.vae.vae_loss`)
+    :param vae_action_units: the units of the VAE's squared reconstruction error: ``"env"`` (the author's code,
+        which reconstructs actions in the env's units: each dimension's error weighed by its squared half-range,
+        4x on Pendulum's ±2, 1 on ±1 bounds) or ``"scaled"`` (in [-1, 1], this package's default before 0.2)
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), ``latent_dim`` (J = 2 × action
@@ -54,6 +56,7 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
     # Appendix D's VAE-BC samples its latent when acting, as BCQ does (deterministic=True decodes z = 0).
     paper_deterministic: ClassVar[bool] = False
+    action_space: spaces.Box
     policy: VAEBCPolicy
     vae: VAE
 
@@ -66,6 +69,7 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
         batch_size: int = 100,
         kl_weight: float | None = None,
         vae_reconstruction: Literal["mean", "sum"] = "mean",
+        vae_action_units: Literal["env", "scaled"] = "env",
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -76,7 +80,7 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
     ) -> None:
         super().__init__(
             policy,
-            env,  # type: ignore[arg-type]
+            optional_env(env),
             learning_rate,
             batch_size=batch_size,
             policy_kwargs=policy_kwargs,
@@ -87,9 +91,10 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
             seed=seed,
             **OFFLINE_BASE_ARGUMENTS,
         )
-        check_vae_weights(kl_weight, vae_reconstruction)
+        check_vae_weights(kl_weight, vae_reconstruction, vae_action_units)
         self.kl_weight = kl_weight
         self.vae_reconstruction = vae_reconstruction
+        self.vae_action_units = vae_action_units
         self._init_offline(env, replay_buffer, _init_setup_model)
 
     def _setup_model(self) -> None:
@@ -97,6 +102,7 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
         self._create_aliases()
         if self.kl_weight is None:
             self.kl_weight = 1.0 / self.policy.latent_dim
+        self._reconstruction_weights = reconstruction_weights(self.action_space, self.vae_action_units, self.device)
 
     def _create_aliases(self) -> None:
         self.vae = self.policy.vae
@@ -105,10 +111,19 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
         """
         BCQ's VAE objective, Eq. 13-16 (:func:`sb3_bcq.common.vae.vae_loss`), on the flattened observations.
 
+        :param obs: the mini-batch's observations
+        :param actions: their actions, scaled to [-1, 1]
         :return: the loss, its reconstruction term and its KL term
         """
         assert self.kl_weight is not None
-        return vae_loss(self.vae, self.policy.features(obs), actions, self.kl_weight, self.vae_reconstruction)
+        return vae_loss(
+            self.vae,
+            self.policy.features(obs),
+            actions,
+            self.kl_weight,
+            self.vae_reconstruction,
+            self._reconstruction_weights,
+        )
 
     @property
     def _optimizers(self) -> list[th.optim.Optimizer]:
@@ -121,7 +136,7 @@ class VAEBC(OfflineAlgorithm, OffPolicyAlgorithm):
         return {"vae_loss": loss, "reconstruction_loss": reconstruction_loss, "kl_loss": kl}
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "vae"]
+        return [*super()._excluded_save_params(), "_reconstruction_weights", "vae"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "vae.optimizer"], []
