@@ -501,6 +501,7 @@ class BCQCnnPolicy(BCQPolicy):
     :param observation_space: an image space (SB3 transposes channel-last images before the policy)
     :param action_space: action space (Box)
     :param lr_schedule: learning rate schedule of every optimizer
+    :param features_extractor_class: every network's features extractor (``NatureCNN``)
     :param kwargs: the other arguments of :class:`BCQPolicy`
     """
 
@@ -525,6 +526,7 @@ class BCQMultiInputPolicy(BCQPolicy):
     :param observation_space: a Dict space
     :param action_space: action space (Box)
     :param lr_schedule: learning rate schedule of every optimizer
+    :param features_extractor_class: every network's features extractor (``CombinedExtractor``)
     :param kwargs: the other arguments of :class:`BCQPolicy`
     """
 
