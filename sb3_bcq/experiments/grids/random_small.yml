@@ -1,6 +1,7 @@
-# Appendix B (Figure 5): BCQ and DDPG on 5000 uniformly random transitions of Pendulum-v1 and Reacher-v5, with
-# the VAE's L2 weight 1e-3 (zoo_configs/bcq.yml's blocks for these envs); `small`: 25k iterations, 3 seeds; about
-# 1.8 hours on 2 cores, 3.4 with the author's code.
+# Appendix B (Figure 5): BCQ and DDPG on 5000 uniformly random transitions of Pendulum-v1 and Reacher-v5, with BC
+# and VAE-BC beside them (issue 31: their claims on random data, untested before), the VAE's L2 weight 1e-3
+# (zoo_configs/bcq.yml's blocks for these envs); `small`: 25k iterations, 3 seeds; estimated 7.5 CPU-hours
+# (--dry-run), 3.8 h on 2 workers with the author's code.
 #
 # `author_bcq` is the author's early code (github.com/sfujim/BCQ at 115f77d), run unmodified on the same batches;
 # give its folder as in hopper_small.yml (--author-code DIR or SB3_BCQ_AUTHOR_CODE=DIR):
@@ -14,5 +15,5 @@ name: random-small
 scale: small
 envs: [Pendulum-v1, Reacher-v5]
 settings: [random]
-algorithms: [bcq, author_bcq, offline_ddpg]
+algorithms: [bcq, author_bcq, offline_ddpg, bc, vae_bc]
 author_code: ${SB3_BCQ_AUTHOR_CODE}
