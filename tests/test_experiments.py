@@ -606,9 +606,11 @@ def test_plotting_a_finished_grid_writes_the_figures(finished_grid: pathlib.Path
     returns_table = text.split("Final value estimate")[0]
     rows = {line.split("|")[1].strip(): line for line in returns_table.splitlines() if line.startswith("| ")}
     assert "(1)" in rows["BCQ"] and "(1)" in rows["DDPG"] and "(1)" in rows["Behavioral (batch; concurrent: agent)"]
-    # One seed: its IQM is its return, with no interval.
+    # One seed: its return, with neither a std nor an interval.
     final = float(np.load(finished_grid / "runs/Pendulum-v1/random/bcq/seed_0/evaluations.npz")["results"][-1].mean())
-    assert f"(1); IQM {final:.1f} [–]" in rows["BCQ"]
+    assert rows["BCQ"].endswith(f"| {final:.1f} ± – (1) |")
+    # Pendulum has no D4RL scores, and the random setting's own random and behavioural returns are the same batch's.
+    assert "D4RL" not in text and "dataset's own reference scores" not in text
     # Each trial apart: its every evaluation, its batch's return, its final value against its final true value.
     run = finished_grid / "runs/Pendulum-v1/random/bcq/seed_0"
     evaluations = np.load(run / "evaluations.npz")["results"].mean(axis=1)
@@ -664,6 +666,7 @@ def test_the_iqm_of_a_cell_is_the_mean_of_its_middle_half_with_a_reproducible_in
 
 
 def test_the_tables_show_the_iqm_beside_mean_and_std() -> None:
+    """Eight seeds: the sample std and the IQM with its interval, in the returns and the normalised returns."""
     scores = ReferenceScores(0.0, 200.0)
     steps = np.array([100, 200])
     panel = figure_data.PanelResults("Pendulum-v1", "random", batch_returns=[-1200.0], batch_seeds=[0])
@@ -672,22 +675,139 @@ def test_the_tables_show_the_iqm_beside_mean_and_std() -> None:
         "offline_ddpg": [figure_data.Curve(0, steps, np.array([0.0, -500.0]))],
     }
     text = tables.summary_table([panel], ["bcq", "offline_ddpg", "bc"])
-    returns, normalized = text.split("Final value estimate")[0].split("Final normalised return")
+    returns, normalized = text.split("Final value estimate")[0].split("Final return normalised by each dataset's own")
     assert f"95% stratified bootstrap CI, rliable, {tables.IQM_REPS} repetitions" in returns.splitlines()[0]
-    assert "95% stratified bootstrap CI" in normalized.splitlines()[0]
-    rows = {line.split("|")[1].strip(): line.split("|")[2].strip() for line in returns.splitlines() if "| " in line}
+    assert "sample standard deviation over seeds (ddof=1" in returns.splitlines()[0]
+    assert "ddof=1" in normalized.splitlines()[0] and "D4RL" not in text  # Pendulum has no D4RL scores
+    rows = _rows(returns)
     mean_std, iqm = rows["BCQ"].split("; ")
-    assert mean_std == f"{np.mean(EIGHT_SEEDS):.1f} ± {np.std(EIGHT_SEEDS):.1f} (8)"
+    assert mean_std == f"{np.mean(EIGHT_SEEDS):.1f} ± {np.std(EIGHT_SEEDS, ddof=1):.1f} (8)"
     assert iqm == tables._iqm_interval(EIGHT_SEEDS) and _interval(iqm)[0] == pytest.approx(4.5, abs=0.05)
-    assert rows["DDPG"] == "-500.0 ± 0.0 (1); IQM -500.0 [–]" and rows["BC"] == "–"
-    assert rows["Behavioral (batch; concurrent: agent)"] == "-1200.0 ± 0.0 (1); IQM -1200.0 [–]"
-    # The normalised table: the same cells on 100 x R / 200.
-    rows = {line.split("|")[1].strip(): line.split("|")[2].strip() for line in normalized.splitlines() if "| " in line}
+    assert rows["DDPG"] == "-500.0 ± – (1)" and rows["BC"] == "–"  # one seed: no std, no interval
+    assert rows["Behavioral (batch; concurrent: agent)"] == "-1200.0 ± – (1)"
+    # The normalised table: the same cells on 100 x R / 200 (the scores evaluations.npz records).
+    rows = _rows(normalized)
     mean_std, iqm = rows["BCQ"].split("; ")
-    assert mean_std == f"{np.mean(EIGHT_SEEDS) / 2:.1f} ± {np.std(EIGHT_SEEDS) / 2:.1f} (8)"
+    assert mean_std == f"{np.mean(EIGHT_SEEDS) / 2:.1f} ± {np.std(EIGHT_SEEDS, ddof=1) / 2:.1f} (8)"
     iqm, low, high = _interval(iqm)
     assert iqm == pytest.approx(2.25, abs=0.05) and low < iqm < high
-    assert "DDPG" not in rows  # its run has no reference scores
+    # DDPG's run records none, but it learnt from seed 0's dataset, whose scores BCQ's seed 0 run records.
+    assert rows["DDPG"] == "-250.0 ± – (1)" and rows["Behavioral (batch; concurrent: agent)"] == "-600.0 ± – (1)"
+
+
+def _rows(table: str) -> dict[str, str]:
+    """A markdown table's first cell of each row, by its row label."""
+    return {line.split("|")[1].strip(): line.split("|")[2].strip() for line in table.splitlines() if "| " in line}
+
+
+def _curves(finals: list[float], scores: ReferenceScores | None = None) -> list[figure_data.Curve]:
+    return [figure_data.Curve(seed, np.array([100, 200]), np.array([0.0, r]), scores) for seed, r in enumerate(finals)]
+
+
+def test_table_std_over_seeds_is_the_sample_std() -> None:
+    # [1, 2, 6]: squared deviations 4, 1, 9, so the sample std is sqrt(14 / 2) = 2.65, the population's 2.16.
+    assert tables._mean_std([1.0, 2.0, 6.0]) == "3.0 ± 2.6 (3)"
+    assert tables._mean_std([-3.0, 3.0]) == "0.0 ± 4.2 (2)"  # sqrt(18), not 3.0
+    assert tables._mean_std([7.0]) == "7.0 ± – (1)"  # one seed has no sample std
+    panel = figure_data.PanelResults("Pendulum-v1", "random")
+    panel.returns = {"bcq": _curves([1.0, 2.0, 6.0])}
+    text = tables.summary_table([panel], ["bcq"])
+    assert _rows(text.split("Final value estimate")[0])["BCQ"].startswith("3.0 ± 2.6 (3); ")
+    assert "ddof=1" in text.splitlines()[0]
+
+
+def test_table_under_five_seeds_shows_each_seed_not_an_interval() -> None:
+    # Three seeds: rliable's "interval" would be about their range and the IQM their mean; the values are shown.
+    cell = tables._cell([40.0, 2.0, 100.0])
+    assert cell == "47.3 ± 49.4 (3); per seed 40.0, 2.0, 100.0"
+    assert "IQM" not in cell and "[" not in cell
+    assert tables._cell([4.0, 3.0, 2.0, 1.0]) == "2.5 ± 1.3 (4); per seed 4.0, 3.0, 2.0, 1.0"
+    # Five: the IQM (the mean of the middle three, 25% trimmed each side) and its interval.
+    five = tables._cell([10.0, 0.0, 1.0, 2.0, 3.0])
+    assert "per seed" not in five
+    iqm, low, high = _interval(five.split("; ")[1])
+    assert iqm == pytest.approx(2.0) and low <= iqm <= high
+    # In the table, seeds are listed in seed order, whatever order the curves were read in.
+    panel = figure_data.PanelResults("Pendulum-v1", "random")
+    panel.returns = {"bcq": list(reversed(_curves([40.0, 2.0, 100.0])))}
+    returns = tables.summary_table([panel], ["bcq"]).split("Final value estimate")[0]
+    assert _rows(returns)["BCQ"].endswith("per seed 40.0, 2.0, 100.0")
+
+
+def test_table_d4rl_reference_scores_normalise_the_mujoco_returns() -> None:
+    from sb3_bcq.common.evaluation import d4rl_reference_scores
+
+    hopper = d4rl_reference_scores("Hopper-v5")
+    assert (hopper.min, hopper.max) == (-20.272305, 3234.3)
+    assert (d4rl_reference_scores("HalfCheetah-v5").min, d4rl_reference_scores("HalfCheetah-v5").max) == (
+        -280.178953,
+        12135.0,
+    )
+    assert (d4rl_reference_scores("Walker2d-v5").min, d4rl_reference_scores("Walker2d-v5").max) == (1.629008, 4592.3)
+    assert d4rl_reference_scores("Pendulum-v1") is None and d4rl_reference_scores("Walker2d") is not None
+    # A return at D4RL's random score is 0, at its expert score 100 (swapped, they would read 100 and 0).
+    panel = figure_data.PanelResults("Hopper-v5", "fixed", batch_returns=[1607.0], batch_seeds=[0])
+    panel.returns = {"bcq": _curves([-20.272305, 3234.3, 1607.014])}
+    pendulum = figure_data.PanelResults("Pendulum-v1", "fixed")
+    pendulum.returns = {"bcq": _curves([-150.0])}
+    text = tables.summary_table([panel, pendulum], ["bcq", "bc"])
+    d4rl = text.split("Final D4RL-normalised return")[1].split("Final value estimate")[0]
+    assert "random / expert: Hopper -20.27 / 3234.3, HalfCheetah -280.18 / 12135.0, Walker2d 1.63 / 4592.3" in d4rl
+    assert "D4RL's -v2 tasks" in d4rl and "Hopper-v5" in d4rl
+    rows = {line.split("|")[1].strip(): line.split("|")[2:4] for line in d4rl.splitlines() if "| " in line}
+    assert rows["BCQ"][0].strip() == "50.0 ± 50.0 (3); per seed 0.0, 100.0, 50.0"
+    assert rows["BCQ"][1].strip() == "–"  # Pendulum: no D4RL scores
+    assert rows["Behavioral (batch; concurrent: agent)"][0].strip() == "50.0 ± – (1)"
+    assert "BC" not in rows  # no results, no row
+
+
+def test_table_normalises_by_each_datasets_own_random_and_behavioural_returns() -> None:
+    # Seed 0: the random-setting batch's return (-300) is 0, the fixed batch's (900) 100; seed 1 records its scores
+    # in evaluations.npz (they win); seed 2 has no random batch and no recorded scores: left out.
+    panel = figure_data.PanelResults(
+        "Pendulum-v1", "fixed", batch_returns=[900.0, 500.0, 700.0], batch_seeds=[0, 1, 2], random_returns={0: -300.0}
+    )
+    recorded = ReferenceScores(0.0, 1000.0)
+    steps = np.array([200])
+    panel.returns = {
+        "bcq": [
+            *_curves([300.0]),
+            figure_data.Curve(1, steps, np.array([250.0]), recorded),
+            figure_data.Curve(2, steps, np.array([123.0])),
+        ]
+    }
+    scores = figure_data.dataset_scores(panel)
+    assert sorted(scores) == [0, 1] and scores[1] == recorded
+    assert (scores[0].min, scores[0].max) == (-300.0, 900.0)
+    own = tables.summary_table([panel], ["bcq"]).split("dataset's own reference scores")[1].split("Final value")[0]
+    assert "100 x (R - random) / (behavioural - random)" in own
+    rows = _rows(own)
+    assert rows["BCQ"] == "37.5 ± 17.7 (2); per seed 50.0, 25.0"  # (300 + 300) / 1200 and 250 / 1000
+    assert rows["Behavioral (batch; concurrent: agent)"] == "75.0 ± 35.4 (2); per seed 100.0, 50.0"
+    # The random setting: its own batch is the random policy's, nothing to normalise by.
+    random = figure_data.PanelResults("Pendulum-v1", "random", batch_returns=[-300.0], batch_seeds=[0])
+    random.returns = {"bcq": _curves([-200.0])}
+    assert figure_data.dataset_scores(random) == {}
+
+
+def test_figure_data_reads_the_random_settings_batch_as_the_random_score(tmp_path: pathlib.Path) -> None:
+    spec = planning.GridSpec.from_dict({**_spec_dict(), "settings": ["fixed", "random"]})
+    tasks = planning.plan(spec)
+    planning.record_plan(tmp_path, tasks, spec)
+    by_path = {task.path: task for task in tasks}
+    for setting, mean_return in (("fixed", 900.0), ("random", -300.0)):
+        folder = tmp_path / planning.data_path("Pendulum-v1", setting, 0)
+        (folder / "dataset").mkdir(parents=True)
+        (folder / "dataset" / "provenance.json").write_text(json.dumps({"episodes": {"mean_return": mean_return}}))
+        task = by_path[planning.data_path("Pendulum-v1", setting, 0)]
+        (folder / "done.json").write_text(json.dumps({"config_hash": task.config_hash}))
+    fixed = figure_data.load_panel(tmp_path, "Pendulum-v1", "fixed", ["bcq"])
+    assert fixed.batch_returns == [900.0] and fixed.random_returns == {0: -300.0}
+    assert figure_data.load_panel(tmp_path, "Pendulum-v1", "random", ["bcq"]).random_returns == {}
+    # A random batch of other settings than the plan's (a stale result) is not read.
+    done = tmp_path / planning.data_path("Pendulum-v1", "random", 0) / "done.json"
+    done.write_text(json.dumps({"config_hash": "stale"}))
+    assert figure_data.load_panel(tmp_path, "Pendulum-v1", "fixed", ["bcq"]).random_returns == {}
 
 
 def test_behavioural_curves_are_cut_to_the_learners_range() -> None:

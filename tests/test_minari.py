@@ -227,9 +227,10 @@ def test_grids_and_the_protocol_take_a_minari_dataset(cache, tmp_path):
     assert (curve.reference_scores.min, curve.reference_scores.max) == (-1600.0, -100.0)
     table = summary_table([PanelResults("Pendulum-v1", "logged", returns={"bcq": [curve]})], ["bcq"])
     expected = 100 * (curve.returns[-1] + 1600.0) / 1500.0
-    assert "Final normalised return" in table and f"{expected:.1f} ± 0.0 (1)" in table
+    own = "Final return normalised by each dataset's own reference scores"
+    assert own in table and f"| {expected:.1f} ± – (1) |" in table.split(own)[1]
     table = summary_table([PanelResults("Pendulum-v1", "logged", returns={"bcq": [replace_scores(curve)]})], ["bcq"])
-    assert "Final normalised return" not in table  # no reference scores, no table
+    assert own not in table  # no reference scores, no table
 
 
 def replace_scores(curve):

@@ -2,12 +2,14 @@
 
 Beside it, D4RL's normalised score (Fu et al. 2020, as Minari's ``get_normalized_score``, here in percent):
 100 x (R - random) / (expert - random), for datasets that carry reference scores (:class:`ReferenceScores`), logged
-as ``eval/normalized_return`` (:class:`NormalizedReturnCallback` for SB3's ``EvalCallback``).
+as ``eval/normalized_return`` (:class:`NormalizedReturnCallback` for SB3's ``EvalCallback``); D4RL's published reference
+scores of Hopper, HalfCheetah and Walker2d by env id (:func:`d4rl_reference_scores`).
 """
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Any, cast
 
@@ -114,6 +116,29 @@ class ReferenceScores:
         if not isinstance(record, dict) or record.get("min") is None or record.get("max") is None:
             return None
         return cls(float(record["min"]), float(record["max"]), str(record.get("source", "")))
+
+
+# D4RL's published reference scores of its MuJoCo locomotion tasks (Fu et al. 2020; d4rl/gym_mujoco/__init__.py's
+# *_RANDOM_SCORE and *_EXPERT_SCORE, d4rl/infos.py's REF_MIN_SCORE and REF_MAX_SCORE): one pair per env, the same for
+# every dataset of it (hopper-medium-v2, hopper-expert-v2...). They were measured on D4RL's -v2 tasks (Gym's MuJoCo -v3
+# envs under mujoco-py); Gymnasium's -v5 envs of the same names (other MuJoCo bindings, small model fixes) are close
+# but not the same, so a score normalised with them is on D4RL's scale, not a D4RL result. Keyed by the env's name
+# without its version: Hopper-v5, HalfCheetah-v5 and Walker2d-v5 take them.
+D4RL_REFERENCE_SCORES = {
+    "Hopper": ReferenceScores(-20.272305, 3234.3, "D4RL hopper-*-v2"),
+    "HalfCheetah": ReferenceScores(-280.178953, 12135.0, "D4RL halfcheetah-*-v2"),
+    "Walker2d": ReferenceScores(1.629008, 4592.3, "D4RL walker2d-*-v2"),
+}
+
+
+def d4rl_reference_scores(env_id: str) -> ReferenceScores | None:
+    """
+    :param env_id: a Gymnasium id (``Hopper-v5``)
+    :return: D4RL's published reference scores of the env (:data:`D4RL_REFERENCE_SCORES`), or None for envs D4RL
+        has none for (Pendulum, Reacher...)
+    """
+    name = re.sub(r"-v\d+$", "", env_id)
+    return D4RL_REFERENCE_SCORES.get(name)
 
 
 class NormalizedReturnCallback(BaseCallback):

@@ -138,6 +138,8 @@ class PanelResults:
     :param values: per agent, one value curve per finished seed that has them
     :param batch_returns: per seed, the average return of the complete episodes in the dataset
     :param batch_seeds: the seeds of ``batch_returns``
+    :param random_returns: per seed, the average episode return of the same env's ``random`` setting dataset
+        (Appendix B's uniformly random policy), where the grid has it: the random reference of this dataset
     """
 
     env_id: str
@@ -146,6 +148,7 @@ class PanelResults:
     values: dict[str, list[ValueCurve]] = field(default_factory=dict)
     batch_returns: list[float] = field(default_factory=list)
     batch_seeds: list[int] = field(default_factory=list)
+    random_returns: dict[int, float] = field(default_factory=dict)
 
     @property
     def empty(self) -> bool:
@@ -259,11 +262,38 @@ def load_panel(
         if value is not None:
             panel.batch_returns.append(float(value))
             panel.batch_seeds.append(seed)
+        random_task = data_path(env_id, "random", seed)
+        if setting != "random" and finished(random_task):
+            random_return = _batch_return(root / random_task / "dataset")
+            if random_return is not None:
+                panel.random_returns[seed] = float(random_return)
         if setting == "fixed":
             folder = root / dataset_task / BEHAVIORAL
             _append(panel.returns, BEHAVIORAL, read_evaluations(folder / EVALUATIONS_NAME, seed))
             _append(panel.values, BEHAVIORAL, read_values(folder / VALUES_NAME, seed))
     return panel
+
+
+def dataset_scores(panel: PanelResults) -> dict[int, ReferenceScores]:
+    """
+    Each seed's reference scores for normalising by the dataset itself: those its runs' ``evaluations.npz`` record
+    (the dataset's provenance ``reference_scores``), else the random-setting dataset's average return of the same env
+    and seed as 0 and this dataset's average episode return (the behavioural policy's) as 100.
+
+    :param panel: the results of one setting of one env
+    :return: per seed, its scores; seeds with neither are left out
+    """
+    scores: dict[int, ReferenceScores] = {}
+    for curves in panel.returns.values():
+        for curve in curves:
+            if curve.reference_scores is not None:
+                scores.setdefault(curve.seed, curve.reference_scores)
+    for seed, behavioral in zip(panel.batch_seeds, panel.batch_returns, strict=True):
+        random = panel.random_returns.get(seed)
+        if seed not in scores and random is not None and random != behavioral:
+            source = "random-setting dataset's return (0), this dataset's return (100)"
+            scores[seed] = ReferenceScores(random, behavioral, source)
+    return scores
 
 
 def figure_panels(
@@ -349,6 +379,7 @@ __all__ = [
     "PanelResults",
     "ValueCurve",
     "cut_behavioral",
+    "dataset_scores",
     "figure_panels",
     "figure_spec",
     "last_iteration",

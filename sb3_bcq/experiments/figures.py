@@ -4,8 +4,8 @@ Each figure has one column per panel (a setting of one env, or for Figure 5 one 
 rows: the average return over iterations, and the value estimates. As in the paper:
 
 - returns: each trial thin with the mean in bold (Figures 2 and 4), or the mean with a shaded band of half a
-  standard deviation over seeds (Figures 3 and 5); the behavioural agent's own curve (fixed and concurrent
-  settings) in black; the average return of the episodes in the batch as a straight dashed line;
+  sample standard deviation over seeds (ddof=1; Figures 3 and 5); the behavioural agent's own curve (fixed and
+  concurrent settings) in black; the average return of the episodes in the batch as a straight dashed line;
 - values: each trial's value estimate thin, the mean in bold; the true value (Monte Carlo returns, Appendix C)
   dotted in the algorithm's colour; the behavioural DDPG's estimates in black where it has them. The axis is
   logarithmic (symmetric-logarithmic when values are negative) when the values span more than two decades.
@@ -91,7 +91,8 @@ def _plot_returns(ax: Any, panel: PanelResults, algorithms: Sequence[str], style
         x, ys = _stack(curves, "timesteps", "returns")
         mean = ys.mean(axis=0)
         if style == "band":
-            half_std = 0.5 * ys.std(axis=0)
+            # Half the sample std over seeds (ddof=1, as the tables); one seed has no spread to show.
+            half_std = 0.5 * ys.std(axis=0, ddof=1) if len(ys) > 1 else np.zeros_like(mean)
             ax.fill_between(x, mean - half_std, mean + half_std, color=color, alpha=0.2, linewidth=0)
             ax.plot(x, mean, color=color, linewidth=1.8, label=label, marker=_marker(x))
         else:

@@ -1,4 +1,6 @@
-"""The summary tables of a figure's panels: final returns with their IQM intervals, and values against true values."""
+"""The summary tables of a figure's panels: final returns (mean ± sample std over seeds; the IQM with its interval
+from 5 seeds, each seed's value under 5), normalised returns (D4RL's reference scores, the dataset's own), and values
+against true values."""
 
 from __future__ import annotations
 
@@ -9,43 +11,69 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from sb3_bcq.common.evaluation import D4RL_REFERENCE_SCORES, ReferenceScores, d4rl_reference_scores
 from sb3_bcq.common.files import write_text
 from sb3_bcq.experiments.figure_data import (
     BEHAVIORAL,
     LABELS,
-    Curve,
     PanelResults,
     cut_behavioral,
+    dataset_scores,
     figure_panels,
     figure_spec,
     last_iteration,
 )
 from sb3_bcq.experiments.planning import SETTING_TITLES
 
-# The IQM's interval: rliable's 95% stratified bootstrap (percentile), with a fixed seed so that the same results
-# give the same table (every cell is resampled from that seed: a cell's text depends on its values alone). Each
-# repetition is one call of scipy's trim_mean, so a cell of several seeds costs 2000 of them (2-4 s on a busy
-# 2-core machine); between bootstrap seeds the interval's ends move by a few percent of the std over seeds.
+# The spread over seeds. Standard deviations are the sample's (ddof=1, numpy's default is the population's ddof=0,
+# which understates the spread of a few seeds: by a factor sqrt(2/3) for three).
+STD_DDOF = 1
+# With 5 seeds or more, the IQM and its interval: rliable's 95% stratified bootstrap (percentile), with a fixed seed
+# so that the same results give the same table (every cell is resampled from that seed: a cell's text depends on its
+# values alone). Each repetition is one call of scipy's trim_mean, so a cell costs 2000 of them (2-4 s on a busy
+# 2-core machine); between bootstrap seeds the interval's ends move by a few percent of the std over seeds. Under 5
+# seeds the IQM trims at most one run a side (none under 4: it is the mean) and a bootstrap of so few runs is about
+# their range, not a 95% interval: the cell lists the seeds' values instead.
+INTERVAL_MIN_SEEDS = 5
 IQM_REPS = 2000
 IQM_SEED = 0
-IQM_NOTE = (
-    f"IQM: interquartile mean over seeds [95% stratified bootstrap CI, rliable, {IQM_REPS} repetitions]; "
-    "under 4 seeds the IQM is the mean, one seed has no interval [–]"
+STATS_NOTE = (
+    f"mean ± sample standard deviation over seeds (ddof={STD_DDOF}; number of seeds in parentheses); with "
+    f"{INTERVAL_MIN_SEEDS} seeds or more, IQM: interquartile mean over seeds [95% stratified bootstrap CI, rliable, "
+    f"{IQM_REPS} repetitions]; with fewer, no interval but each seed's value (per seed, in seed order)"
+)
+IQM_NOTE = STATS_NOTE  # the name of earlier versions
+SAME_CELLS = f"cells as in the first table (mean ± sample std, ddof={STD_DDOF}; IQM [CI] or per seed)"
+D4RL_NOTE = (
+    "Final D4RL-normalised return, 100 x (R - random) / (expert - random) with D4RL's published reference scores "
+    "(random / expert: "
+    + ", ".join(f"{name} {s.min:.2f} / {s.max:.1f}" for name, s in D4RL_REFERENCE_SCORES.items())
+    + "). They are the scores of D4RL's -v2 tasks; these runs are on Gymnasium's -v5 envs (Hopper-v5, HalfCheetah-v5, "
+    "Walker2d-v5), close to them but not the same, so the scores are on D4RL's scale, not D4RL results"
+)
+DATASET_NOTE = (
+    "Final return normalised by each dataset's own reference scores, 100 x (R - random) / (behavioural - random), "
+    "per seed: the scores its runs' evaluations.npz record (the dataset's provenance reference_scores), else the "
+    "average episode return of the same env and seed's random-setting dataset (uniformly random actions) as 0 and "
+    "this dataset's average episode return (provenance.json's episodes) as 100"
 )
 
 
 def _mean_std(values: Sequence[float]) -> str:
+    """``mean ± std (n)`` with the sample std (ddof=1); one seed has no std: ``mean ± – (1)``."""
     if not values:
         return "–"
     array = np.asarray(values, dtype=np.float64)
-    return f"{array.mean():.1f} ± {array.std():.1f} ({array.size})"
+    std = f"{array.std(ddof=STD_DDOF):.1f}" if array.size > STD_DDOF else "–"
+    return f"{array.mean():.1f} ± {std} ({array.size})"
 
 
 def _iqm_interval(values: Sequence[float]) -> str:
     """
     The interquartile mean over seeds (rliable's ``aggregate_iqm``, the mean of the middle half: a 25% trimmed
-    mean, which trims nothing under 4 seeds) and its 95% stratified bootstrap interval (``get_interval_estimates``,
-    the seeds as runs of one task), e.g. ``IQM 1200.1 [1100.0, 1300.2]``; one seed: ``IQM 1234.5 [–]``.
+    mean) and its 95% stratified bootstrap interval (``get_interval_estimates``, the seeds as runs of one task),
+    e.g. ``IQM 1200.1 [1100.0, 1300.2]``; one seed: ``IQM 1234.5 [–]``. The tables show it from
+    :data:`INTERVAL_MIN_SEEDS` seeds on.
     """
     if not values:
         return "–"
@@ -77,16 +105,65 @@ def _iqm_interval(values: Sequence[float]) -> str:
 
 
 def _cell(values: Sequence[float]) -> str:
-    """A final-return cell: mean ± std (seeds) and the IQM with its interval, or ``–`` without seeds."""
-    return f"{_mean_std(values)}; {_iqm_interval(values)}" if values else "–"
+    """
+    A final-return cell, ``–`` without seeds: mean ± std (seeds), then from :data:`INTERVAL_MIN_SEEDS` seeds the
+    IQM with its interval (``19.9 ± 34.6 (8); IQM 4.5 [1.7, 31.2]``), under them each seed's value
+    (``47.3 ± 49.1 (3); per seed 40.0, 2.0, 100.0``); one seed is its value (``-500.0 ± – (1)``).
+    """
+    if not values:
+        return "–"
+    if len(values) >= INTERVAL_MIN_SEEDS:
+        return f"{_mean_std(values)}; {_iqm_interval(values)}"
+    if len(values) == 1:
+        return _mean_std(values)
+    return f"{_mean_std(values)}; per seed " + ", ".join(f"{value:.1f}" for value in values)
+
+
+def _final_returns(panel: PanelResults, agent: str) -> list[tuple[int, float]]:
+    """
+    (seed, final return) of an agent in a panel, in seed order; for :data:`BEHAVIORAL` outside the concurrent
+    setting, the batch's average episode return (in it, the behavioural agent's final evaluation).
+    """
+    if agent == BEHAVIORAL and panel.setting != "concurrent":
+        return sorted(zip(panel.batch_seeds, panel.batch_returns, strict=True))
+    return sorted((curve.seed, float(curve.returns[-1])) for curve in panel.returns.get(agent, []))
+
+
+BEHAVIORAL_ROW = "Behavioral (batch; concurrent: agent)"
+
+
+def _returns_rows(
+    panels: list[PanelResults],
+    algorithms: Sequence[str],
+    scores: list[dict[int, ReferenceScores]] | None = None,
+    keep_empty: bool = True,
+) -> list[str]:
+    """
+    One row per algorithm and the behavioural row, of final returns, or normalised returns (each seed's return with
+    that panel's scores of the seed; seeds without are left out) when ``scores`` is given.
+    """
+    lines = []
+    for agent in [*algorithms, BEHAVIORAL]:
+        cells = []
+        for index, panel in enumerate(panels):
+            finals = _final_returns(panel, agent)
+            if scores is not None:
+                finals = [(seed, scores[index][seed].normalize(r)) for seed, r in finals if seed in scores[index]]
+            cells.append(_cell([value for _, value in finals]))
+        if keep_empty or any(cell != "–" for cell in cells):
+            label = BEHAVIORAL_ROW if agent == BEHAVIORAL else LABELS.get(agent, agent)
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def summary_table(panels: list[PanelResults], algorithms: Sequence[str]) -> str:
     """
-    Markdown tables: the final return of each algorithm in each panel (mean ± std over seeds, seeds in
-    parentheses, then the IQM over seeds with its 95% stratified bootstrap interval) beside the behavioural return
-    (the batch's average episode return; in the concurrent setting, the behavioural agent's final evaluation), and
-    the final value estimate beside the final true value.
+    Markdown tables: the final return of each algorithm in each panel (mean ± sample std over seeds, seeds in
+    parentheses, then the IQM over seeds with its 95% stratified bootstrap interval from 5 seeds, each seed's return
+    under 5) beside the behavioural return (the batch's average episode return; in the concurrent setting, the
+    behavioural agent's final evaluation); the same normalised with D4RL's reference scores (Hopper, HalfCheetah,
+    Walker2d) and with each dataset's own (:func:`~sb3_bcq.experiments.figure_data.dataset_scores`); the final value
+    estimate beside the final true value; each seed apart.
 
     :param panels: the columns
     :param algorithms: the rows
@@ -94,18 +171,19 @@ def summary_table(panels: list[PanelResults], algorithms: Sequence[str]) -> str:
     """
     header = "| | " + " | ".join(f"{p.env_id} {SETTING_TITLES.get(p.setting, p.setting)}" for p in panels) + " |"
     rule = "|---|" + "---|" * len(panels)
-    lines = [f"Final average return, mean ± std over seeds (number of seeds); {IQM_NOTE}.", "", header, rule]
-    for algo in algorithms:
-        cells = [_cell([float(curve.returns[-1]) for curve in p.returns.get(algo, [])]) for p in panels]
-        lines.append(f"| {LABELS.get(algo, algo)} | " + " | ".join(cells) + " |")
-    behavioral = []
-    for p in panels:
-        if p.setting == "concurrent":
-            behavioral.append(_cell([float(curve.returns[-1]) for curve in p.returns.get(BEHAVIORAL, [])]))
-        else:
-            behavioral.append(_cell(p.batch_returns))
-    lines.append("| Behavioral (batch; concurrent: agent) | " + " | ".join(behavioral) + " |")
-    lines += _normalized_table(panels, algorithms, header, rule)
+    lines = [f"Final average return; {STATS_NOTE}.", "", header, rule, *_returns_rows(panels, algorithms)]
+    d4rl = [d4rl_reference_scores(p.env_id) for p in panels]
+    if any(d4rl):
+        per_seed = [
+            {} if scores is None else dict.fromkeys(_seeds(panel, algorithms), scores)
+            for panel, scores in zip(panels, d4rl, strict=True)
+        ]
+        lines += ["", f"{D4RL_NOTE}; {SAME_CELLS}.", "", header, rule]
+        lines += _returns_rows(panels, algorithms, per_seed, keep_empty=False)
+    own = [dataset_scores(p) for p in panels]
+    rows = _returns_rows(panels, algorithms, own, keep_empty=False)
+    if rows:
+        lines += ["", f"{DATASET_NOTE}; {SAME_CELLS}.", "", header, rule, *rows]
     lines += ["", "Final value estimate / final true value, means over seeds.", "", header, rule]
     for algo in algorithms:
         cells = []
@@ -123,31 +201,9 @@ def summary_table(panels: list[PanelResults], algorithms: Sequence[str]) -> str:
     return "\n".join(lines + _per_seed_tables(panels, algorithms, header, rule)) + "\n"
 
 
-def _normalized_table(panels: list[PanelResults], algorithms: Sequence[str], header: str, rule: str) -> list[str]:
-    """
-    The final returns normalised with the datasets' reference scores (D4RL's score, 100 x (R - random) /
-    (expert - random)), for the trials whose ``evaluations.npz`` stores them; no table when none does.
-    """
-
-    def normalized(curves: list[Curve]) -> list[float]:
-        return [
-            float(curve.reference_scores.normalize(curve.returns[-1]))
-            for curve in curves
-            if curve.reference_scores is not None
-        ]
-
-    rows = [
-        (algo, [_cell(normalized(p.returns.get(algo, []))) for p in panels])
-        for algo in algorithms
-        if any(normalized(p.returns.get(algo, [])) for p in panels)
-    ]
-    if not rows:
-        return []
-    title = (
-        f"Final normalised return (100: the expert's reference score, 0: random), mean ± std over seeds; {IQM_NOTE}."
-    )
-    lines = ["", title, "", header, rule]
-    return lines + [f"| {LABELS.get(algo, algo)} | " + " | ".join(cells) + " |" for algo, cells in rows]
+def _seeds(panel: PanelResults, algorithms: Sequence[str]) -> set[int]:
+    """Every seed with a final return in the panel (the algorithms' and the behavioural row's)."""
+    return {seed for agent in [*algorithms, BEHAVIORAL] for seed, _ in _final_returns(panel, agent)}
 
 
 def _seeds_row(label: str, cells: list[list[str]]) -> list[str]:
@@ -212,4 +268,4 @@ def write_table(
     return path, text
 
 
-__all__ = ["IQM_NOTE", "summary_table", "write_table"]
+__all__ = ["IQM_NOTE", "STATS_NOTE", "summary_table", "write_table"]
