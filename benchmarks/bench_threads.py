@@ -8,6 +8,13 @@ rounds of that round's ratio. Issue 29's targets: busy, the default at least 0.7
 the faster fixed count.
 
     python benchmarks/bench_threads.py --steps 300 --rounds 3 --output docs/benchmarks.md
+
+``--predict`` times ``predict`` outside ``learn()`` instead: SB3's ``evaluate_policy`` over ``--episodes``
+Pendulum-v1 episodes (200 actions each, one state at a time) of a BCQ model, at the same settings; the default is
+then predict()'s (one thread unless a count was chosen, sb3_bcq.common.threads.inference_threads). The rate is in
+actions per second.
+
+    python benchmarks/bench_threads.py --predict --episodes 2 --rounds 3 --output docs/benchmarks.md
 """
 
 from __future__ import annotations
@@ -40,8 +47,33 @@ def worker(dataset: str, steps: int, threads: str) -> None:
     print(json.dumps({"rate": rate, "chosen": chosen}))
 
 
-def measure(dataset: Path, steps: int, threads: str) -> dict:
-    command = [sys.executable, __file__, "--worker", str(dataset), str(steps), threads]
+def predict_worker(episodes: int, threads: str) -> None:
+    import gymnasium as gym
+    import numpy as np
+    from stable_baselines3.common.buffers import ReplayBuffer
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    from sb3_bcq import BCQ
+    from sb3_bcq.common.threads import chosen_threads
+
+    env = Monitor(gym.make("Pendulum-v1"))
+    buffer = ReplayBuffer(200, env.observation_space, env.action_space, device="cpu")
+    buffer.actions[:] = np.random.default_rng(0).uniform(-1, 1, size=buffer.actions.shape)
+    buffer.full = True
+    # The cost of an action does not depend on the weights: an untrained model acts as fast as a trained one.
+    model = BCQ("MlpPolicy", env, replay_buffer=buffer, seed=0)
+    model.num_threads = None if threads == "default" else int(threads)
+    evaluate_policy(model, env, n_eval_episodes=1)  # warm-up
+    chosen = chosen_threads(model.num_threads) or 1
+    start = time.perf_counter()
+    evaluate_policy(model, env, n_eval_episodes=episodes)
+    print(json.dumps({"rate": episodes * 200 / (time.perf_counter() - start), "chosen": chosen}))
+
+
+def measure(dataset: Path, amount: int, threads: str, predict: bool = False) -> dict:
+    command = [sys.executable, __file__, "--worker", str(dataset), str(amount), threads]
+    command += ["--predict"] if predict else []
     return json.loads(subprocess.run(command, check=True, capture_output=True, text=True).stdout.splitlines()[-1])
 
 
@@ -52,10 +84,15 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=20_000)
     parser.add_argument("--cache", default="benchmarks/.cache")
     parser.add_argument("--output", default=None, help="append the report to this markdown file")
+    parser.add_argument("--predict", action="store_true", help="time predict() outside learn() instead")
+    parser.add_argument("--episodes", type=int, default=2, help="--predict: Pendulum-v1 episodes per measurement")
     parser.add_argument("--worker", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
-        worker(args.worker[0], int(args.worker[1]), args.worker[2])
+        if args.predict:
+            predict_worker(int(args.worker[1]), args.worker[2])
+        else:
+            worker(args.worker[0], int(args.worker[1]), args.worker[2])
         return
     dataset = Path(args.cache) / f"hopper_random_{args.size}.npz"
     if not dataset.exists():
@@ -70,7 +107,8 @@ def main() -> None:
             spinner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
             time.sleep(1.0)
         try:
-            rounds = [{s: measure(dataset, args.steps, s) for s in settings} for _ in range(args.rounds)]
+            amount = args.episodes if args.predict else args.steps
+            rounds = [{s: measure(dataset, amount, s, args.predict) for s in settings} for _ in range(args.rounds)]
         finally:
             if spinner is not None:
                 spinner.kill()
@@ -86,14 +124,22 @@ def main() -> None:
                 "vs_best": statistics.median(d / b for d, b in zip(rates["default"], best_fixed, strict=True)),
             }
         )
+    if args.predict:
+        heading, command = "## predict()'s default thread count (issue 32)", f"--predict --episodes {args.episodes}"
+        what = f"actions per second of `evaluate_policy` over {args.episodes} Pendulum-v1 episodes of a BCQ model"
+    else:
+        heading, command = "## The default thread count (issue 29, item 6)", f"--steps {args.steps}"
+        what = (
+            f"BCQ's default configuration on Hopper-v5's shapes ({args.size} random transitions, batch 100), "
+            "gradient steps per second"
+        )
     lines = [
         "",
-        "## The default thread count (issue 29, item 6)",
+        heading,
         "",
-        f"`python benchmarks/bench_threads.py --steps {args.steps} --rounds {args.rounds}` ({machine()}, commit "
-        f"{commit()}): BCQ's default configuration on Hopper-v5's shapes ({args.size} random transitions, batch "
-        f"100), gradient steps per second, median of {args.rounds} interleaved rounds; the busy condition spins a "
-        "Python loop in another process. Ratios are medians of the per-round ratios.",
+        f"`python benchmarks/bench_threads.py {command} --rounds {args.rounds}` ({machine()}, commit {commit()}): "
+        f"{what}, median of {args.rounds} interleaved rounds; the busy condition spins a Python loop in another "
+        "process. Ratios are medians of the per-round ratios.",
         "",
         f"| condition | 1 thread | {cores} threads | default | default chose | default / 1 thread | "
         "default / faster fixed |",

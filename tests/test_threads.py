@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback, EveryNTimesteps
 
 from sb3_bcq import BC
 from sb3_bcq.common import threads
@@ -109,6 +111,61 @@ def test_learn_trains_on_the_chosen_count_and_restores_torchs(monkeypatch, pendu
     model.num_threads = 1
     model.learn(1)
     assert seen[-1] == 1 and th.get_num_threads() == before
+
+
+class LambdaCallback(BaseCallback):
+    def __init__(self, fn) -> None:
+        super().__init__()
+        self.fn = fn
+
+    def _on_step(self) -> bool:
+        self.fn()
+        return True
+
+
+@pytest.fixture
+def two_threads_at_start_up(monkeypatch: pytest.MonkeyPatch, start_up: None):
+    """torch at 2 threads as its start-up default, so that one thread is a choice predict() makes."""
+    before = th.get_num_threads()
+    th.set_num_threads(2)
+    monkeypatch.setattr(threads, "_START_UP_THREADS", 2)
+    yield
+    th.set_num_threads(before)
+
+
+def spied_predict(model) -> list[int]:
+    """The torch thread count each of ``model``'s policy predictions ran on."""
+    seen: list[int] = []
+    predict = model.policy.predict
+    model.policy.predict = lambda *a, **k: seen.append(th.get_num_threads()) or predict(*a, **k)
+    return seen
+
+
+def test_predict_runs_on_one_thread_unless_a_count_was_chosen(monkeypatch, pendulum_buffer, two_threads_at_start_up):
+    model = BC("MlpPolicy", None, replay_buffer=pendulum_buffer, batch_size=16, policy_kwargs=SMALL_NET)
+    seen = spied_predict(model)
+    obs = np.zeros((3, 3), dtype=np.float32)
+    model.predict(obs)
+    assert seen == [1] and th.get_num_threads() == 2  # torch's count restored after the call
+    model.num_threads = 2
+    model.predict(obs)
+    model.num_threads = None
+    monkeypatch.setenv(threads.THREADS_VARIABLE, "2")
+    model.predict(obs)
+    assert seen == [1, 2, 2] and th.get_num_threads() == 2
+
+
+def test_predict_inside_learn_keeps_the_trainings_count(monkeypatch, pendulum_buffer, two_threads_at_start_up):
+    """An evaluation during learn() must not resize the pool whose threads carry the subnormal flush."""
+    monkeypatch.setattr(threads, "idle_cores", lambda: 2)
+    monkeypatch.setattr(threads, "available_cores", lambda: 2)
+    model = BC("MlpPolicy", None, replay_buffer=pendulum_buffer, batch_size=16, policy_kwargs=SMALL_NET)
+    seen = spied_predict(model)
+    obs = np.zeros((1, 3), dtype=np.float32)
+    model.learn(2, callback=EveryNTimesteps(1, LambdaCallback(lambda: model.predict(obs))))
+    assert seen == [2, 2]
+    model.predict(obs)
+    assert seen[-1] == 1 and th.get_num_threads() == 2
 
 
 STAT = """cpu  60935 1806 6687 106132 497 0 212 122 0 0

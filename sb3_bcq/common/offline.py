@@ -50,7 +50,7 @@ from sb3_bcq.common.offline_arguments import (
 )
 from sb3_bcq.common.onnx_export import export_onnx
 from sb3_bcq.common.progress import GradientStepProgressBar
-from sb3_bcq.common.threads import training_threads
+from sb3_bcq.common.threads import inference_threads, training_threads
 from sb3_bcq.common.utils import flush_denormal
 
 __all__ = [
@@ -155,7 +155,8 @@ class OfflineAlgorithm(GuardedUpdates, _SB3Algorithm):
     # Subnormal floats are flushed to zero on the CPU while learn() runs (see sb3_bcq.common.utils.flush_denormal),
     # and the mode found before is restored after; set False on a model to train with the CPU's mode as it is.
     flush_denormal: bool = True
-    # torch threads while learn() runs (None: chosen when it starts, one per idle core; sb3_bcq.common.threads).
+    # torch threads while learn() runs (None: chosen when it starts, one per idle core) and in predict() (None: one
+    # unless a count was chosen elsewhere); see sb3_bcq.common.threads.
     num_threads: int | None = None
     # predict()'s `deterministic` flag that acts as the paper does (sb3_bcq.common.evaluation.paper_deterministic):
     # False for the algorithms that sample their actions (BCQ's Eq. 9, VAE-BC).
@@ -566,6 +567,22 @@ class OfflineAlgorithm(GuardedUpdates, _SB3Algorithm):
         """
         policy = self.policy
         return export_onnx(policy, path, overwrite, metadata={"algorithm": type(self).__name__})
+
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """
+        SB3's ``predict``, on ``num_threads`` torch threads where set (or another count someone chose), else on one
+        (:func:`sb3_bcq.common.threads.inference_threads`): torch's default of one thread per core makes each
+        action several times slower while another process keeps a core busy. During ``learn()`` the training's
+        count stays.
+        """
+        with inference_threads(self.num_threads):
+            return super().predict(observation, state, episode_start, deterministic)
 
     def save(self, path: str | pathlib.Path | io.BufferedIOBase, *args: Any, **kwargs: Any) -> None:
         """SB3's ``save``, with the mini-batch sampler's state: a loaded model resumes its sequence of batches."""

@@ -1,4 +1,5 @@
-"""The torch thread count of a training run, chosen from the cores that are idle when it starts.
+"""The torch thread count of a training run, chosen from the cores that are idle when it starts, and of a
+``predict`` call outside training (one thread unless someone chose another: :func:`inference_threads`).
 
 Two torch threads on two cores run BCQ's step faster than one on an idle machine, and several times slower when
 another process keeps one of the cores busy: each product waits for the thread that shares a core (measured in
@@ -17,6 +18,7 @@ import os
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from contextvars import ContextVar
 
 import torch as th
 
@@ -27,6 +29,8 @@ _OPENMP_VARIABLE = "OMP_NUM_THREADS"
 _START_UP_THREADS = th.get_num_threads()
 # A core counts as idle when at least this share of its time in the window was idle.
 _IDLE_SHARE = 0.5
+# True inside training_threads: inference_threads leaves the count of a running learn() as it is.
+_IN_TRAINING: ContextVar[bool] = ContextVar("sb3_bcq_in_training", default=False)
 _WINDOW_S = 0.2
 
 
@@ -83,14 +87,13 @@ def idle_cores(window_s: float = _WINDOW_S) -> int | None:
     return idle
 
 
-def choose_threads(requested: int | None = None) -> int:
+def chosen_threads(requested: int | None = None) -> int | None:
     """
-    The thread count for a run: ``requested`` when given, else ``SB3_BCQ_THREADS`` when set, else torch's current
-    count when someone changed it since start-up, else one per idle core (at least one; torch's count where
-    idleness cannot be read).
+    A thread count that someone chose: ``requested`` when given, else ``SB3_BCQ_THREADS`` when set, else torch's
+    current count when ``OMP_NUM_THREADS`` is set or the count changed since start-up.
 
-    :param requested: a fixed count (None: choose)
-    :return: the count
+    :param requested: a fixed count (None: look for one)
+    :return: the count, or None where nobody chose one
     """
     if requested is None:
         variable = os.environ.get(THREADS_VARIABLE, "").strip()
@@ -104,6 +107,20 @@ def choose_threads(requested: int | None = None) -> int:
         return requested
     if th.get_num_threads() != _START_UP_THREADS or _OPENMP_VARIABLE in os.environ:
         return th.get_num_threads()
+    return None
+
+
+def choose_threads(requested: int | None = None) -> int:
+    """
+    The thread count for a run: :func:`chosen_threads`'s where someone chose one, else one per idle core (at least
+    one; torch's count where idleness cannot be read).
+
+    :param requested: a fixed count (None: choose)
+    :return: the count
+    """
+    chosen = chosen_threads(requested)
+    if chosen is not None:
+        return chosen
     idle = idle_cores()
     if idle is None:
         return th.get_num_threads()
@@ -121,7 +138,34 @@ def training_threads(requested: int | None = None) -> Iterator[int]:
     previous = th.get_num_threads()
     threads = choose_threads(requested)
     th.set_num_threads(threads)
+    token = _IN_TRAINING.set(True)
     try:
         yield threads
     finally:
+        _IN_TRAINING.reset(token)
         th.set_num_threads(previous)
+
+
+@contextmanager
+def inference_threads(requested: int | None = None) -> Iterator[int]:
+    """
+    Run a ``predict`` call on :func:`chosen_threads`'s count, else on one thread, then restore the count found
+    before. One action's products (100 candidates through 400-300 networks) are too small for a second thread to
+    pay: with another process busy on one of two cores, two Pendulum-v1 episodes took 2.1-3.5 s at 2 threads against
+    0.9-1.0 s at 1 (docs/benchmarks.md), and a per-call measure of idle cores would cost more than the call.
+
+    Inside :func:`training_threads` (an evaluation callback during ``learn()``) the training's count stays: the
+    subnormal flush was set on the threads of its pool, which a resize could replace.
+
+    :param requested: a fixed count (None: one unless someone chose another)
+    :return: the count used
+    """
+    previous = th.get_num_threads()
+    threads = previous if _IN_TRAINING.get() else chosen_threads(requested) or 1
+    if threads != previous:
+        th.set_num_threads(threads)
+    try:
+        yield threads
+    finally:
+        if threads != previous:
+            th.set_num_threads(previous)
