@@ -16,6 +16,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, ReplayBufferSamples, Schedule
 
+from sb3_bcq.bcq.compiled import CompiledStep, check_compilable
 from sb3_bcq.bcq.policies import (
     VAE,
     BCQPolicy,
@@ -74,6 +75,11 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
     :param cuda_graph: on a CUDA device, capture one iteration as a CUDA graph and replay it (fused Adam and a
         constant learning rate needed; see :mod:`sb3_bcq.common.graphs`). Off by default. On CUDA, losses are
         checked for finiteness on the device either way, and read when the logger dumps.
+    :param compile_step: run each iteration as one graph compiled by ``torch.compile`` (forward and backward passes
+        and the Adam steps of all four networks; :mod:`sb3_bcq.bcq.compiled`): the same updates with fewer kernels
+        and no Python per operator (1.14-1.24x the eager step on a 2-core CPU, docs/benchmarks.md), after a
+        compilation of several seconds at the first ``train()``. The ``"value"`` variant with flat Box observations
+        only; needs a C++ compiler for Inductor. Off by default.
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), ``phi`` (:math:`\Phi` = 0.05), ``latent_dim``
@@ -119,6 +125,7 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         variant: Literal["value", "clipped_double_q"] = "value",
         min_q_weight: float = 0.75,
         cuda_graph: bool = False,
+        compile_step: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -162,6 +169,10 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
             raise ValueError(f"cuda_graph=True needs a CUDA device, got {self.device}")
         self.cuda_graph = cuda_graph
         self._captured: CapturedStep | None = None
+        if compile_step and cuda_graph:
+            raise ValueError("compile_step=True and cuda_graph=True are two ways to capture the step: choose one")
+        self.compile_step = compile_step
+        self._compiled: CompiledStep | None = None
         self._init_offline(env, replay_buffer, _init_setup_model)
 
     def _setup_model(self) -> None:
@@ -171,6 +182,9 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
             self.kl_weight = 1.0 / self.policy.latent_dim
         self._reconstruction_weights = reconstruction_weights(self.action_space, self.vae_action_units, self.device)
         self._captured = None
+        self._compiled = None
+        if self.compile_step:
+            check_compilable(self)
         fused = all(opt.defaults.get("fused") for opt in self._optimizers)
         if self.cuda_graph and self.device.type != "cuda":
             warnings.warn(f"BCQ was saved with cuda_graph=True; on {self.device} it trains without it", stacklevel=2)
@@ -344,7 +358,12 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         return losses
 
     def _step_runner(self, dataset: TensorDataset, batch_size: int) -> Callable[[], th.Tensor]:
-        """What runs one iteration: the captured CUDA graph when ``cuda_graph`` is on, else the eager step."""
+        """What runs one iteration: the compiled step with ``compile_step``, the captured CUDA graph with
+        ``cuda_graph``, else the eager step."""
+        if self.compile_step:
+            if self._compiled is None:
+                self._compiled = CompiledStep(self)
+            return self._compiled.runner(dataset, batch_size)
         if self.cuda_graph:
             if self._captured is not None and not self._captured.matches(dataset, batch_size):
                 warnings.warn(
@@ -361,6 +380,7 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         networks = ["vae", "actor", "critic", "value", "value_target", "actor_target", "critic_target", "_captured"]
+        networks.append("_compiled")  # compiled again at the first train() after load
         networks.append("_reconstruction_weights")  # rebuilt from the action space at load
         return [*super()._excluded_save_params(), *networks]
 
