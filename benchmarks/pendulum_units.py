@@ -8,6 +8,9 @@ code has none), 400-300 networks, J = 2, evaluations of 10 episodes every 5000 i
 Each finished run is added to ``--out``'s ``results.json`` at once, so a rerun continues where it stopped.
 
     python benchmarks/pendulum_units.py --author-code ../BCQ --out docs/figures/pendulum_units --seeds 0 1 2
+
+``--plot`` draws ``results.json`` (each configuration's seeds and their mean at every evaluation) into
+``pendulum_units.png`` and ``.pdf`` beside it, and prints the table of docs/RESULTS.md's Appendix B section.
 """
 
 from __future__ import annotations
@@ -63,14 +66,59 @@ def author(code: pathlib.Path, dataset: pathlib.Path, seed: int, iterations: int
         return [float(row.mean()) for row in data["results"]]
 
 
+LABELS = {
+    "author": "the author's code (env units)",
+    "env": "ours, env units (0.2.0's default)",
+    "scaled": "ours, [-1, 1] (0.1.0)",
+}
+
+
+def plot(out: pathlib.Path, eval_freq: int) -> None:
+    """The figure and the table of ``out``'s results.json."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    results = json.loads((out / "results.json").read_text())
+    figure, axis = plt.subplots(figsize=(6, 4))
+    print("| configuration | per seed: return at each evaluation | mean over seeds at each evaluation |")
+    print("|---|---|---|")
+    for config, color in zip(CONFIGS, ("black", "tab:blue", "tab:orange"), strict=True):
+        runs = [value["returns"] for key, value in sorted(results.items()) if key.startswith(config + "/")]
+        if not runs:
+            continue
+        length = min(len(run) for run in runs)
+        table = np.array([run[:length] for run in runs])
+        steps = eval_freq * np.arange(1, length + 1)
+        for run in table:
+            axis.plot(steps, run, color=color, alpha=0.3, linewidth=1)
+        axis.plot(steps, table.mean(axis=0), color=color, linewidth=2, label=f"{LABELS[config]} ({len(runs)} seeds)")
+        seeds = " \\| ".join(" ".join(f"{r:.0f}" for r in run) for run in table)
+        print(f"| {LABELS[config]} | {seeds} | {' '.join(f'{m:.0f}' for m in table.mean(axis=0))} |")
+    axis.set_xlabel("iterations")
+    axis.set_ylabel("return (10 episodes)")
+    axis.set_title("Pendulum-v1, 5000 random transitions, no VAE L2")
+    axis.legend(fontsize=8)
+    figure.tight_layout()
+    for suffix in ("png", "pdf"):
+        figure.savefig(out / f"pendulum_units.{suffix}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--author-code", type=pathlib.Path, required=True)
+    parser.add_argument("--author-code", type=pathlib.Path, help="the author's code (needed to run, not to plot)")
     parser.add_argument("--out", type=pathlib.Path, required=True)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--iterations", type=int, default=15_000)
     parser.add_argument("--eval-freq", type=int, default=5_000)
+    parser.add_argument("--plot", action="store_true", help="draw --out's results.json and print its table")
     args = parser.parse_args()
+    if args.plot:
+        plot(args.out, args.eval_freq)
+        return
+    if args.author_code is None:
+        parser.error("--author-code is needed to run the study")
     th.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     record = args.out / "results.json"

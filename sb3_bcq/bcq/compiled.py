@@ -44,7 +44,11 @@ def check_compilable(model: Any) -> None:
     :param model: a :class:`~sb3_bcq.bcq.bcq.BCQ` (typed loosely: this module is imported by it)
     """
     if model.variant != "value":
-        raise ValueError(f"compile_step=True supports variant='value' only, got {model.variant!r}")
+        # Written and measured (docs/benchmarks.md): 0.94x and 0.96x the eager step at 1 and 2 threads, so not kept.
+        raise ValueError(
+            f"compile_step=True supports variant='value' only, got {model.variant!r}: the later variant's compiled "
+            "step measured no faster than its eager one"
+        )
     space = model.observation_space
     if not isinstance(space, spaces.Box) or len(space.shape) != 1:
         raise ValueError(f"compile_step=True needs a flat Box observation space, got {space}")
