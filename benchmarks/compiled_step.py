@@ -8,10 +8,16 @@ transitions, batch 100, BCQ's default configuration); the ratios are medians of 
     python benchmarks/compiled_step.py --author-code ../BCQ --threads 1 --rounds 3 --steps 300
     python benchmarks/compiled_step.py --check                     # eager against compiled, same batches and noise
     python benchmarks/compiled_step.py --check --reference threads # eager at 1 thread against eager at 2
+    python benchmarks/compiled_step.py --profile --threads 1       # where the compiled step's time goes
 
 ``--check`` trains two models from the same parameters on the same mini-batches and VAE noise and prints their
 largest parameter difference after ``--iterations`` iterations: the rounding a change of kernels alone causes,
 which Adam amplifies where gradients are near its eps.
+
+``--profile`` says where the compiled step's time goes after this lever: per phase (the mini-batch's sampling, the
+VAE's noise, the compiled graph, and ``train()``'s own bookkeeping around them) and, inside the graph, per operator
+(Inductor's fused kernels named with its kernel profiling on, the matrix products as aten's), with the products'
+floor (the same shapes timed alone, as ``bench_training.py`` measures it).
 """
 
 from __future__ import annotations
@@ -26,7 +32,9 @@ from collections.abc import Callable
 import torch as th
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
-from bench_training import author_trainer, make_dataset
+from bench_training import author_trainer, make_dataset, matmul_floor
+
+PRODUCTS = ("aten::mm", "aten::addmm", "aten::bmm")
 
 
 def largest_difference(a, b) -> float:
@@ -50,9 +58,101 @@ def check(dataset: pathlib.Path, iterations: int, reference: str) -> None:
             print(f"eager against {against}, after {i + 1} iterations: {largest_difference(first, second):.3g}")
 
 
+def product_gflop(train: Callable[[int], None]) -> float:
+    """The floating-point work of one iteration's matrix products (2 m k n each), from the profiler's shapes."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        train(1)
+    work = 0
+    for event in prof.events():
+        if event.name in PRODUCTS:
+            a, b = event.input_shapes[1:3] if event.name == "aten::addmm" else event.input_shapes[:2]
+            work += 2 * (a[0] if len(a) == 2 else a[0] * a[1]) * a[-1] * b[-1]
+    return work / 1e9
+
+
+def large_product_gflops(size: int = 1024, repeats: int = 20) -> float:
+    """This CPU's rate on one large square product at the current thread count: what its cores can do."""
+    a, b = th.randn(size, size), th.randn(size, size)
+    th.mm(a, b)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        th.mm(a, b)
+    return 2 * size**3 * repeats / (time.perf_counter() - start) / 1e9
+
+
+def profile_compiled(dataset: pathlib.Path, steps: int) -> None:
+    """Print the compiled step's time per phase and per operator (see the module docstring)."""
+    import torch._inductor.config as inductor_config
+    from torch.profiler import ProfilerActivity, profile, record_function
+
+    from sb3_bcq import BCQ
+    from sb3_bcq.common.buffers import TensorDataset
+    from sb3_bcq.common.utils import flush_denormal
+
+    inductor_config.cpp.enable_kernel_profile = True  # each fused kernel a profiler event of its own
+
+    def marked(name: str, function: Callable) -> Callable:
+        def call(*args, **kwargs):
+            with record_function(f"phase::{name}"):
+                return function(*args, **kwargs)
+
+        return call
+
+    model = BCQ("MlpPolicy", None, replay_buffer=dataset, device="cpu", seed=0, compile_step=True)
+    with flush_denormal(True):
+        model.train(30, batch_size=100)  # compiles
+        assert model._compiled is not None
+        model._compiled._graph = marked("compiled graph", model._compiled._graph)
+        model.vae.noise = marked("noise", model.vae.noise)
+        TensorDataset.sample = marked("sampling", TensorDataset.sample)
+        train = marked("train()", model.train)
+        start = time.perf_counter()
+        model.train(steps, batch_size=100)
+        plain = (time.perf_counter() - start) / steps
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            start = time.perf_counter()
+            train(steps, batch_size=100)
+            profiled = (time.perf_counter() - start) / steps
+        floor = matmul_floor(lambda k: model.train(k, batch_size=100), "cpu", 200)
+        gflop = product_gflop(lambda k: model.train(k, batch_size=100))
+        peak = large_product_gflops()
+    phases, operators = {}, {}
+    for event in prof.key_averages():
+        if event.key.startswith("phase::"):
+            phases[event.key.removeprefix("phase::")] = event.cpu_time_total / 1e6 / steps
+        elif event.key in PRODUCTS or "cpp_fused" in event.key or event.key.startswith("aten::"):
+            operators[event.key] = (event.self_cpu_time_total / 1e6 / steps, event.count / steps)
+    print(f"{th.get_num_threads()} thread(s): {1 / plain:.1f} steps/s unprofiled, {1 / profiled:.1f} profiled "
+          f"({profiled * 1e3:.2f} ms an iteration)")  # fmt: skip
+    inside = sum(phases.get(name, 0.0) for name in ("compiled graph", "sampling", "noise"))
+    phases["train()'s bookkeeping (the rest)"] = phases.pop("train()", profiled) - inside
+    print("| phase | ms / iteration | share |\n|---|---|---|")
+    for name, seconds in sorted(phases.items(), key=lambda item: -item[1]):
+        print(f"| {name} | {seconds * 1e3:.2f} | {seconds / profiled:.0%} |")
+    groups = {"matrix products (aten mm, addmm, bmm)": 0.0, "Inductor's fused kernels": 0.0, "other aten ops": 0.0}
+    for name, (seconds, _) in operators.items():
+        group = "matrix products (aten mm, addmm, bmm)" if name in PRODUCTS else "other aten ops"
+        groups["Inductor's fused kernels" if "cpp_fused" in name else group] += seconds
+    print("\n| inside the graph | ms / iteration | share |\n|---|---|---|")
+    for name, seconds in groups.items():
+        print(f"| {name} | {seconds * 1e3:.2f} | {seconds / profiled:.0%} |")
+    print(f"| the products' floor (their shapes alone, best of 5) | {floor * 1e3:.2f} | {floor / profiled:.0%} |")
+    print(
+        f"\nThe products: {gflop:.2f} GFLOP an iteration, {gflop / floor:.0f} GFLOP/s at their floor; one "
+        f"1024 x 1024 product on this CPU: {peak:.0f} GFLOP/s. At that rate the products alone would take "
+        f"{gflop / peak * 1e3:.2f} ms an iteration."
+    )
+    print("\n| operator (self time) | ms / iteration | calls / iteration | share |\n|---|---|---|---|")
+    for name, (seconds, calls) in sorted(operators.items(), key=lambda item: -item[1][0])[:15]:
+        print(f"| {name} | {seconds * 1e3:.3f} | {calls:.0f} | {seconds / profiled:.0%} |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true")
+    parser.add_argument("--profile", action="store_true", help="the compiled step's time per phase and operator")
     parser.add_argument("--reference", choices=["eager", "threads"], default="eager")
     parser.add_argument("--iterations", type=int, default=200, help="--check's iterations")
     parser.add_argument("--threads", type=int, default=1)
@@ -71,6 +171,9 @@ def main() -> None:
         make_dataset(dataset, 100_000)
     if args.check:
         check(dataset, args.iterations, args.reference)
+        return
+    if args.profile:
+        profile_compiled(dataset, args.steps)
         return
     eager = BCQ("MlpPolicy", None, replay_buffer=dataset, device="cpu", seed=0)
     graph = BCQ("MlpPolicy", None, replay_buffer=dataset, device="cpu", seed=0, compile_step=True)
