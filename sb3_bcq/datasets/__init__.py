@@ -7,7 +7,8 @@ expert, random: :mod:`sb3_bcq.datasets.collected`), the fixed buffer (:mod:`sb3_
 concurrent run (:mod:`sb3_bcq.datasets.concurrent`), Discrete BCQ's batches collected by SB3's DQN
 (:mod:`sb3_bcq.datasets.discrete`), dataset folders with provenance in SB3's pickle and a
 pickle-free format (:mod:`sb3_bcq.datasets.io`), simulator states for true values
-(:mod:`sb3_bcq.datasets.simstate`), and data from elsewhere: logged arrays (:mod:`sb3_bcq.datasets.arrays`), Minari
+(:mod:`sb3_bcq.datasets.simstate`), a dataset's newest transitions as a dataset
+(:mod:`sb3_bcq.datasets.subset`), and data from elsewhere: logged arrays (:mod:`sb3_bcq.datasets.arrays`), Minari
 in and out (:mod:`sb3_bcq.datasets.minari`), D4RL's HDF5 files (:mod:`sb3_bcq.datasets.d4rl`) and reference scores
 (:mod:`sb3_bcq.datasets.imported`). The command line is ``python -m sb3_bcq.datasets --help``.
 """
@@ -32,6 +33,7 @@ from sb3_bcq.datasets.imported import add_reference_scores, reference_scores
 from sb3_bcq.datasets.io import Dataset, convert, load_dataset, load_provenance, load_sim_states, write_dataset
 from sb3_bcq.datasets.minari import export_minari, load_minari
 from sb3_bcq.datasets.simstate import SimStateRecorder, SimStates, restore
+from sb3_bcq.datasets.subset import take_last
 from sb3_bcq.datasets.training import train_behavioral
 
 __all__ = [
@@ -67,6 +69,7 @@ __all__ = [
     "reference_scores",
     "restore",
     "run_concurrent",
+    "take_last",
     "train_behavioral",
     "train_behavioral_dqn",
     "train_experts",

@@ -61,6 +61,7 @@ from sb3_bcq.datasets.fixed import PAPER_FIXED_STD, make_fixed
 from sb3_bcq.datasets.imported import add_reference_scores
 from sb3_bcq.datasets.io import convert, load_provenance, verify_dataset
 from sb3_bcq.datasets.minari import export_minari
+from sb3_bcq.datasets.subset import take_last
 from sb3_bcq.datasets.training import DEFAULT_EVAL_FREQ, train_behavioral
 
 PICKLE_WARNING = (
@@ -360,6 +361,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     convert.add_argument("--overwrite", action="store_true", help="replace the destination if it exists")
 
+    subset = commands.add_parser(
+        "subset",
+        help="write a dataset's most recent transitions as a dataset folder of their own",
+        description="Write the --last most recent transitions of a dataset folder (per env column, in chronological "
+        "order, with their simulator states and the source's provenance and behavioural model) as a new dataset "
+        "folder; its provenance names the source and the rows taken.",
+    )
+    subset.add_argument("folder", help="the source dataset folder")
+    subset.add_argument("--last", type=_count, required=True, help="transitions to keep, counted back from the newest")
+    subset.add_argument("--out", required=True, help="the dataset folder to write")
+    subset.add_argument("--overwrite", action="store_true", help="replace an existing folder")
+
     info = commands.add_parser(
         "info",
         help="print a dataset folder's provenance",
@@ -587,6 +600,9 @@ def run(args: argparse.Namespace) -> str:
         return f"wrote {outcome.path}" + (f": final evaluation returns {finals}" if finals else "")
     if command == "convert":
         return f"wrote {convert(args.source, args.destination, overwrite=args.overwrite)}"
+    if command == "subset":
+        folder = take_last(args.folder, args.out, args.last, overwrite=args.overwrite)
+        return f"wrote {folder}: {_summary(load_provenance(folder))}"
     if command == "verify":
         results = verify_dataset(args.folder)
         report = "\n".join(f"{state:>8}  {name}" for name, state in results.items())

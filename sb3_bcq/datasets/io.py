@@ -127,22 +127,25 @@ def episode_statistics(rewards: np.ndarray, dones: np.ndarray, first_episode_com
     }
 
 
-def buffer_episode_statistics(buffer: ReplayBuffer) -> dict[str, Any]:
+def buffer_episode_statistics(buffer: ReplayBuffer, first_episode_complete: bool | None = None) -> dict[str, Any]:
     """
     :func:`episode_statistics` of a replay buffer, over all its env columns: each column is read in chronological
     order (from ``pos`` around to ``pos - 1`` when the buffer is full) and the episodes of all columns pooled.
 
     :param buffer: the dataset
+    :param first_episode_complete: whether the data starts at an episode start in every column (None: unless the
+        buffer wrapped around)
     :return: the statistics, plus ``complete_only: True``
     """
     rows = buffer.buffer_size if buffer.full else buffer.pos
     order = np.roll(np.arange(rows), -buffer.pos) if buffer.full else np.arange(rows)
-    wrapped = bool(buffer.full and buffer.pos != 0)
+    if first_episode_complete is None:
+        first_episode_complete = not (buffer.full and buffer.pos != 0)
     returns: list[float] = []
     lengths: list[int] = []
     excluded = 0
     for column in range(buffer.n_envs):
-        stats = episode_statistics(buffer.rewards[order, column], buffer.dones[order, column], not wrapped)
+        stats = episode_statistics(buffer.rewards[order, column], buffer.dones[order, column], first_episode_complete)
         returns += stats["returns"]
         lengths += stats["lengths"]
         excluded += stats["excluded_transitions"]
@@ -176,6 +179,7 @@ def write_dataset(
     extras: dict[str, np.ndarray] | None = None,
     overwrite: bool = False,
     model_file: str | os.PathLike | None = None,
+    first_episode_complete: bool | None = None,
 ) -> pathlib.Path:
     """
     Write a dataset folder atomically: ``replay_buffer.pkl``, ``replay_buffer.npz`` (with ``extras``),
@@ -190,6 +194,8 @@ def write_dataset(
     :param extras: per-transition arrays in the buffer's flattened order (simulator states...)
     :param overwrite: replace an existing folder
     :param model_file: an SB3 ``.zip`` to copy in as the behavioural model
+    :param first_episode_complete: whether the transitions start at an episode start, for the statistics (None:
+        unless the buffer wrapped around; False for data cut out of a longer run)
     :return: the folder
     """
     extras = dict(extras or {})
@@ -199,7 +205,7 @@ def write_dataset(
         "format_version": DATASET_FORMAT_VERSION,
         **provenance,
         "size": n_transitions(buffer),
-        "episodes": buffer_episode_statistics(buffer),
+        "episodes": buffer_episode_statistics(buffer, first_episode_complete),
     }
     record.setdefault("versions", package_versions())
     record.setdefault("created", utc_now())
