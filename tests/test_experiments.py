@@ -360,6 +360,24 @@ def test_plan_stages_datasets_before_runs(author_code_variable: pathlib.Path) ->
     assert sorted(tasks.values(), key=lambda task: task.priority)[0].kind in planning.DATA_KINDS
 
 
+def test_a_grids_own_dataset_can_name_each_seeds_folder(tmp_path: pathlib.Path) -> None:
+    """``{seed}`` in a ``datasets`` folder: each seed's run trains on its own (e.g. its concurrent buffer's tail)."""
+    spec = grid.GridSpec.from_dict(
+        {
+            "scale": "tiny",
+            "envs": ["Pendulum-v1"],
+            "settings": ["last_part"],
+            "algorithms": ["bcq", "bc"],
+            "seeds": 2,
+            "datasets": {"last_part": str(tmp_path / "seed_{seed}" / "dataset")},
+        }
+    )
+    tasks = {task.path: task for task in grid.plan(spec)}
+    assert sorted(tasks) == [f"runs/Pendulum-v1/last_part/{algo}/seed_{s}" for algo in ("bc", "bcq") for s in (0, 1)]
+    for task in tasks.values():
+        assert task.params["dataset"] == str(tmp_path / f"seed_{task.params['seed']}" / "dataset") and not task.deps
+
+
 def test_the_medium_scale_runs_robust_imitation_in_three_hours_on_two_cores() -> None:
     """noisy_medium.yml: 5 algorithms x 3 seeds with its experts and noisy batches, <= 3 h on 2 workers (RATES)."""
     medium, small = SCALES["medium"], SCALES["small"]

@@ -15,7 +15,7 @@ A grid file (YAML, examples in ``sb3_bcq/experiments/grids/``)::
       bcq_summed_vae: {algo: bcq, hyperparams: {vae_reconstruction: sum}}
     author_code: ${SB3_BCQ_AUTHOR_CODE}     # enables `author_bcq`: the author's own BCQ.py on the same batches
     datasets:                     # further settings: datasets made elsewhere, trained on as they are
-      minari_expert: "minari:mujoco/hopper/expert-v0"   # a Minari id, or a dataset folder; {env: source} per env
+      minari_expert: "minari:mujoco/hopper/expert-v0"   # a Minari id or a folder ({seed}: per seed); {env: source}
 
 **Stages.** Datasets come first, made by :mod:`sb3_bcq.datasets` with its checkpoints: per env and seed the fixed
 buffer (its behavioural DDPG evaluated on the way, :class:`~sb3_bcq.experiments.protocol.BehavioralProtocolCallback`),
@@ -136,7 +136,7 @@ class GridSpec:
     :param author_code: a folder with the author's ``BCQ.py`` and ``utils.py`` (github.com/sfujim/BCQ, outside
         this repository); enables the algorithm ``author_bcq`` (fixed batches only: concurrent cells run without it)
     :param datasets: further settings, each a dataset made elsewhere (no dataset task): per name, per env, a
-        dataset folder (absolute path) or ``minari:<id>``, given to the training runs as their ``--dataset``
+        dataset folder (absolute path; ``{seed}`` in it becomes each run's seed) or ``minari:<id>``, the runs' data
     """
 
     name: str
@@ -548,7 +548,7 @@ def plan(spec: GridSpec) -> list[Task]:
                     continue
                 deps: list[str] = []
                 if setting in spec.datasets:
-                    dataset = spec.datasets[setting][env_id]  # made elsewhere: the runs read it where it is
+                    dataset = spec.datasets[setting][env_id].replace("{seed}", str(seed))  # read where it is
                 elif setting == "fixed":
                     dataset = add(
                         data_path(env_id, setting, seed),
