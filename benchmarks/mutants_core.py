@@ -35,7 +35,7 @@ MUTANTS: list[tuple[str, str, str, str, list[str]]] = [
     (
         "loop: no learning-rate schedule",
         OFFLINE,
-        "        self._update_learning_rate(self._optimizers)  # type: ignore[attr-defined]\n",
+        "        self._update_learning_rate(self._optimizers)\n",
         "",
         ["tests/test_fqe_cache.py"],
     ),
@@ -175,8 +175,8 @@ MUTANTS: list[tuple[str, str, str, str, list[str]]] = [
     (
         "threads: torch's count not restored",
         THREADS,
-        "        th.set_num_threads(previous)\n",
-        "        pass\n",
+        "        _IN_TRAINING.reset(token)\n        th.set_num_threads(previous)\n",
+        "        _IN_TRAINING.reset(token)\n",
         ["tests/test_threads.py"],
     ),
     (
@@ -196,8 +196,8 @@ MUTANTS: list[tuple[str, str, str, str, list[str]]] = [
     (
         "updates: soft target update rate 1 - tau",
         GUARDED,
-        "                th._foreach_lerp_(list(targets), list(params), tau)",
-        "                th._foreach_lerp_(list(targets), list(params), 1 - tau)",
+        "                th._foreach_lerp_(targets, params, tau)",
+        "                th._foreach_lerp_(targets, params, 1 - tau)",
         [EQUIVALENCE],
     ),
     (

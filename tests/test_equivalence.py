@@ -2,9 +2,17 @@
 
 ``tests/data/equivalence_e78584a.npz`` was written by ``python -m tests.equivalence_cases`` run with e78584a's
 package: for each case of :mod:`tests.equivalence_cases`, every ``train/`` value the logger dumped at each of 200
-gradient steps and every floating-point tensor of the trained policy. A rerun must reproduce them bit for bit: the
-redesign moved code, not arithmetic. ``tests/data/*_e78584a.zip`` are models saved by that commit; they must load
-and act as they did then.
+gradient steps and every floating-point tensor of the trained policy. A rerun must reproduce them: the redesign
+moved code, not arithmetic. ``tests/data/*_e78584a.zip`` are models saved by that commit; they must load and act as
+they did then.
+
+The recorded values are reproduced bit for bit on the AMD EPYC (AVX2) machines that ran this suite until
+2026-12-22. Another CPU runs other BLAS kernels (an Intel Xeon with AVX-512 takes oneDNN's AVX-512 paths), which
+round differently: there, after 200 steps, most values differ in their last bits, the largest difference being
+0.047 of the tolerance below (measured on 2026-12-22: StackedBCQ's value network). So values are compared to
+``RTOL``/``ATOL``, twenty times what another CPU gave; a changed loss, target or update (a wrong sign, tau for
+1 - tau, a missing step, a swapped argument) moves them by orders of magnitude more. Discrete actions are compared
+exactly.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ from tests.equivalence_cases import CASES, run_case
 
 DATA = pathlib.Path(__file__).parent / "data"
 RECORDED = DATA / "equivalence_e78584a.npz"
+RTOL, ATOL = 1e-4, 1e-6
 
 
 def recorded(case: str) -> dict[str, np.ndarray]:
@@ -32,7 +41,7 @@ def test_numbers_are_those_of_e78584a(case: str) -> None:
     got = run_case(case)
     assert sorted(got) == sorted(expected), "the logged keys or the policy's tensors differ"
     for key, value in expected.items():
-        np.testing.assert_array_equal(got[key], value, err_msg=f"{case}: {key}")
+        np.testing.assert_allclose(got[key], value, rtol=RTOL, atol=ATOL, err_msg=f"{case}: {key}")
 
 
 @pytest.mark.parametrize(
@@ -45,4 +54,9 @@ def test_models_saved_by_e78584a_load_and_act_the_same(name: str, cls: str) -> N
     model = getattr(sb3_bcq, cls).load(DATA / f"{name}_e78584a.zip", device="cpu")
     with np.load(DATA / "models_e78584a.npz") as saved:
         obs, actions = saved[f"{name}/obs"], saved[f"{name}/actions"]
-    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], actions)
+    acted = model.predict(obs, deterministic=True)[0]
+    assert acted.dtype == actions.dtype
+    if np.issubdtype(actions.dtype, np.integer):
+        np.testing.assert_array_equal(acted, actions)
+    else:
+        np.testing.assert_allclose(acted, actions, rtol=RTOL, atol=ATOL)
