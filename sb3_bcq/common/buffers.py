@@ -207,6 +207,12 @@ def n_transitions(buffer: ReplayBuffer) -> int:
     return rows * buffer.n_envs
 
 
+def chronological_rows(buffer: ReplayBuffer) -> np.ndarray:
+    """The indices of a buffer's filled rows, oldest first: a full buffer's oldest row is at ``pos``."""
+    rows = buffer.buffer_size if buffer.full else buffer.pos
+    return np.roll(np.arange(rows), -buffer.pos) if buffer.full else np.arange(rows)
+
+
 def _fields(buffer: ReplayBuffer, start: int = 0, stop: int | None = None) -> dict[str, np.ndarray]:
     """
     Buffer rows ``[start, stop)`` (default: every filled row), flattened over env columns:

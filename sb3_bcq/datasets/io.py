@@ -41,6 +41,7 @@ from sb3_bcq.common.buffers import (
     PICKLE_NAME,
     PROVENANCE_NAME,
     DatasetError,
+    chronological_rows,
     load_npz,
     load_pickle,
     n_transitions,
@@ -137,8 +138,7 @@ def buffer_episode_statistics(buffer: ReplayBuffer, first_episode_complete: bool
         buffer wrapped around)
     :return: the statistics, plus ``complete_only: True``
     """
-    rows = buffer.buffer_size if buffer.full else buffer.pos
-    order = np.roll(np.arange(rows), -buffer.pos) if buffer.full else np.arange(rows)
+    order = chronological_rows(buffer)
     if first_episode_complete is None:
         first_episode_complete = not (buffer.full and buffer.pos != 0)
     returns: list[float] = []

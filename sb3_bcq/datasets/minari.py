@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from sb3_bcq.common.buffers import DatasetError
+from sb3_bcq.common.buffers import DatasetError, chronological_rows
 from sb3_bcq.common.envs import unscale_action
 from sb3_bcq.common.evaluation import ReferenceScores
 from sb3_bcq.common.files import building
@@ -143,8 +143,7 @@ def _episode_buffers(data: Dataset) -> list[Any]:
     problem = observation_space_problem(buffer.observation_space)
     if problem is not None:
         raise DatasetError(f"export-minari cannot write observations of {buffer.observation_space}: {problem}")
-    rows = buffer.buffer_size if buffer.full else buffer.pos
-    order = np.roll(np.arange(rows), -buffer.pos) if buffer.full else np.arange(rows)
+    order = chronological_rows(buffer)
     episodes = []
     for column in range(buffer.n_envs):
         obs = _column_observations(buffer, "observations", order, column)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.buffers import DictReplayBuffer
 
+from sb3_bcq.common.buffers import chronological_rows
 from sb3_bcq.common.errors import DatasetError
 from sb3_bcq.datasets.io import MODEL_NAME, load_dataset, write_dataset
 
@@ -47,11 +48,10 @@ def take_last(source: str | os.PathLike, out: str | os.PathLike, last: int, over
         raise ValueError(f"the subset's folder {str(out)!r} is its source: write it elsewhere")
     dataset = load_dataset(source)
     buffer = dataset.buffer
-    rows = buffer.buffer_size if buffer.full else buffer.pos
+    order = chronological_rows(buffer)
+    rows = len(order)
     if last > rows:
         raise DatasetError(f"{str(source)!r} holds {rows} transitions per env column, fewer than last={last}")
-    # Chronological rows: a full buffer's oldest row is at pos.
-    order = np.roll(np.arange(rows), -buffer.pos) if buffer.full else np.arange(rows)
     index = order[rows - last :]
     subset = type(buffer)(
         last,
