@@ -77,9 +77,9 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         checked for finiteness on the device either way, and read when the logger dumps.
     :param compile_step: run each iteration as one graph compiled by ``torch.compile`` (forward and backward passes
         and the Adam steps of all four networks; :mod:`sb3_bcq.bcq.compiled`): the same updates with fewer kernels
-        and no Python per operator (1.14-1.24x the eager step on a 2-core CPU, docs/benchmarks.md), after a
-        compilation of several seconds at the first ``train()``. The ``"value"`` variant with flat Box observations
-        only; needs a C++ compiler for Inductor. Off by default.
+        and no Python per operator (1.07x to 1.20x the eager step in the runs of docs/benchmarks.md, on a 2-core
+        CPU), after a compilation of 7 s to a minute at the first ``train()``. The ``"value"`` variant with flat Box
+        observations only; needs a C++ compiler for Inductor. Off by default.
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), ``phi`` (:math:`\Phi` = 0.05), ``latent_dim``

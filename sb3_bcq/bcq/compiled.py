@@ -208,9 +208,9 @@ class CompiledStep:
             exp_avg_sq = state["exp_avg_sq"][name] * beta2 + (1 - beta2) * gradient * gradient
             denom = exp_avg_sq.sqrt() / (1 - beta2**step).sqrt() + eps
             new = param - (lr / (1 - beta1**step)) * exp_avg / denom
-            for old, value in ((param, new), (state["step"][name], step), (state["exp_avg"][name], exp_avg)):
-                old.copy_(th.where(applied, value, old))
-            state["exp_avg_sq"][name].copy_(th.where(applied, exp_avg_sq, state["exp_avg_sq"][name]))
+            for key, value in (("step", step), ("exp_avg", exp_avg), ("exp_avg_sq", exp_avg_sq)):
+                state[key][name].copy_(th.where(applied, value, state[key][name]))
+            param.copy_(th.where(applied, new, param))
 
     def _iteration(self, params, target, adam, hyper, obs, actions, rewards, next_obs, dones, value_obs, *noise):
         """One iteration in Algorithm 1's order; a non-finite loss stops the updates from it on (``applied``)."""
