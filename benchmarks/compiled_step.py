@@ -115,8 +115,11 @@ def profile_compiled(dataset: pathlib.Path, steps: int) -> None:
             start = time.perf_counter()
             train(steps, batch_size=100)
             profiled = (time.perf_counter() - start) / steps
-        floor = matmul_floor(lambda k: model.train(k, batch_size=100), "cpu", 200)
-        gflop = product_gflop(lambda k: model.train(k, batch_size=100))
+        # The compiled step's C++ wrapper calls the products past the profiler: their shapes come from the eager step
+        # (the same products), their time inside the graph is what the profiler does not see there.
+        eager = BCQ("MlpPolicy", None, replay_buffer=dataset, device="cpu", seed=0)
+        floor = matmul_floor(lambda k: eager.train(k, batch_size=100), "cpu", 200)
+        gflop = product_gflop(lambda k: eager.train(k, batch_size=100))
         peak = large_product_gflops()
     phases, operators = {}, {}
     for event in prof.key_averages():
@@ -131,10 +134,14 @@ def profile_compiled(dataset: pathlib.Path, steps: int) -> None:
     print("| phase | ms / iteration | share |\n|---|---|---|")
     for name, seconds in sorted(phases.items(), key=lambda item: -item[1]):
         print(f"| {name} | {seconds * 1e3:.2f} | {seconds / profiled:.0%} |")
-    groups = {"matrix products (aten mm, addmm, bmm)": 0.0, "Inductor's fused kernels": 0.0, "other aten ops": 0.0}
+    groups = {"Inductor's fused kernels": 0.0, "other aten ops": 0.0}
     for name, (seconds, _) in operators.items():
-        group = "matrix products (aten mm, addmm, bmm)" if name in PRODUCTS else "other aten ops"
-        groups["Inductor's fused kernels" if "cpp_fused" in name else group] += seconds
+        if name not in PRODUCTS:
+            groups["Inductor's fused kernels" if "cpp_fused" in name else "other aten ops"] += seconds
+    # The C++ wrapper calls the products past the profiler: theirs is the graph's time the other operators leave
+    # (products the profiler does see are in that remainder too).
+    products = phases["compiled graph"] - sum(groups.values())
+    groups = {"matrix products (the graph's time the operators seen leave)": products, **groups}
     print("\n| inside the graph | ms / iteration | share |\n|---|---|---|")
     for name, seconds in groups.items():
         print(f"| {name} | {seconds * 1e3:.2f} | {seconds / profiled:.0%} |")

@@ -27,6 +27,7 @@ from typing import Any, cast
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import FlattenExtractor
+from torch import nn
 from torch.func import functional_call, grad
 
 from sb3_bcq.common.buffers import TensorDataset
@@ -72,6 +73,29 @@ def _sub(params: Params, prefix: str) -> Params:
     return {name[len(prefix) + 1 :]: p for name, p in params.items() if name.startswith(prefix + ".")}
 
 
+def _linear(x: th.Tensor, weight: th.Tensor, bias: th.Tensor | None) -> th.Tensor:
+    """
+    ``nn.Linear`` as a product and a separate bias add. On the CPU ``addmm`` first copies the broadcast bias into its
+    output, a copy as large as the output (35 of them, 9% of the step: docs/benchmarks.md); as a separate add it joins
+    the activation's fused kernel. The product goes through a view because Inductor fuses ``mm`` followed by an add
+    back into ``addmm``.
+    """
+    product = (x.unsqueeze(0) @ weight.t()).squeeze(0)
+    return product if bias is None else product + bias
+
+
+def _forward(module: nn.Module, params: Params, x: th.Tensor) -> th.Tensor:
+    """``module(x)`` with ``params`` as its parameters, each ``nn.Linear`` (also inside an ``nn.Sequential``) as
+    :func:`_linear`."""
+    if isinstance(module, nn.Linear):
+        return _linear(x, params["weight"], params.get("bias"))
+    if isinstance(module, nn.Sequential):
+        for index, child in enumerate(module):
+            x = _forward(child, _sub(params, str(index)), x)
+        return x
+    return functional_call(module, params, (x,))
+
+
 class CompiledStep:
     """
     Runs one iteration of Algorithm 1 on a fresh mini-batch as one compiled graph; returns its losses as the eager
@@ -86,7 +110,12 @@ class CompiledStep:
         self.model = model
         self.vae, self.actor, self.critic, self.value = model.vae, model.actor, model.critic, model.value
         self.phi = model.actor.phi
-        self._graph = th.compile(self._iteration, fullgraph=True, dynamic=False)
+        # On the CPU the wrapper that calls the graph's hundred-odd kernels is generated as C++, not Python: 5% of the
+        # step (docs/benchmarks.md). Not measured on a GPU, so left at Inductor's default there.
+        options: dict[str, str | int | bool | Callable[..., Any]] | None = None
+        if model.device.type == "cpu":
+            options = {"cpp_wrapper": True}
+        self._graph = th.compile(self._iteration, fullgraph=True, dynamic=False, options=options)
 
     def runner(self, dataset: TensorDataset, batch_size: int) -> Callable[[], th.Tensor]:
         """The step on ``dataset``'s mini-batches of ``batch_size``: what ``train()`` calls once per iteration."""
@@ -147,17 +176,17 @@ class CompiledStep:
     # --- the networks and losses, as functions of their parameters ------------------------------------------------
 
     def _decode(self, p: Params, obs: th.Tensor, latent: th.Tensor) -> th.Tensor:
-        return functional_call(self.vae.decoder, _sub(p, "decoder"), (th.cat([obs, latent], dim=1),))
+        return _forward(self.vae.decoder, _sub(p, "decoder"), th.cat([obs, latent], dim=1))
 
     def _q(self, p: Params, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        return functional_call(self.critic.qf0, _sub(p, "qf0"), (th.cat([obs, actions], dim=1),))
+        return _forward(self.critic.qf0, _sub(p, "qf0"), th.cat([obs, actions], dim=1))
 
     def _perturb(self, p: Params, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        xi = functional_call(self.actor.net, _sub(p, "net"), (th.cat([obs, actions], dim=1),))
+        xi = _forward(self.actor.net, _sub(p, "net"), th.cat([obs, actions], dim=1))
         return (actions + self.phi * xi).clamp(-1.0, 1.0)
 
     def _v(self, p: Params, obs: th.Tensor) -> th.Tensor:
-        return functional_call(self.value.net, _sub(p, "net"), (obs,))
+        return _forward(self.value.net, _sub(p, "net"), obs)
 
     def _prior(self, noise: th.Tensor) -> th.Tensor:
         return noise.clamp(-self.vae.latent_clip, self.vae.latent_clip)
@@ -165,9 +194,9 @@ class CompiledStep:
     def _vae_and_critic_losses(self, vae_p, critic_p, target_p, obs, actions, rewards, next_obs, dones, noise):
         """Eq. 13-16 (BCQ.vae_loss) and Eq. 12 (BCQ.critic_loss), summed: they train disjoint parameters."""
         model = self.model
-        hidden = functional_call(self.vae.encoder, _sub(vae_p, "encoder"), (th.cat([obs, actions], dim=1),))
-        mean = functional_call(self.vae.mean, _sub(vae_p, "mean"), (hidden,))
-        log_std = functional_call(self.vae.log_std, _sub(vae_p, "log_std"), (hidden,)).clamp(*self.vae.log_std_bounds)
+        hidden = _forward(self.vae.encoder, _sub(vae_p, "encoder"), th.cat([obs, actions], dim=1))
+        mean = _forward(self.vae.mean, _sub(vae_p, "mean"), hidden)
+        log_std = _forward(self.vae.log_std, _sub(vae_p, "log_std"), hidden).clamp(*self.vae.log_std_bounds)
         squared_error = (self._decode(vae_p, obs, mean + log_std.exp() * noise) - actions).pow(2)
         if model._reconstruction_weights is not None:
             squared_error = squared_error * model._reconstruction_weights
