@@ -22,18 +22,20 @@ from pathlib import Path
 from bench_training import commit, machine, make_dataset  # the sibling script: benchmarks/ is on sys.path
 
 
-def _models(datasets: list[Path]) -> list:
+def _models(datasets: list[Path], threads: int) -> list:
     from sb3_bcq import BCQ
 
-    return [BCQ("MlpPolicy", None, replay_buffer=str(path), seed=k, verbose=0) for k, path in enumerate(datasets)]
+    models = [BCQ("MlpPolicy", None, replay_buffer=str(path), seed=k, verbose=0) for k, path in enumerate(datasets)]
+    for model in models:
+        # A fixed count: K processes starting together each find every core idle, and the package's default would
+        # give each of them one thread per core (K x the cores' threads, the slow case this benchmark must not time).
+        model.num_threads = threads
+    return models
 
 
 def separate_worker(dataset: Path, steps: int, warmup: int, threads: int, result: Path) -> None:
     """One model alone, in its own process: its rate over ``steps`` iterations after ``warmup``."""
-    import torch as th
-
-    th.set_num_threads(threads)
-    (model,) = _models([dataset])
+    (model,) = _models([dataset], threads)
     model.learn(warmup)
     started = time.perf_counter()
     model.learn(steps, reset_num_timesteps=False)
@@ -42,12 +44,9 @@ def separate_worker(dataset: Path, steps: int, warmup: int, threads: int, result
 
 def stacked_rate(datasets: list[Path], steps: int, warmup: int, threads: int) -> float:
     """Seed-iterations per second of the K models stacked in this process."""
-    import torch as th
-
     from sb3_bcq.bcq.stacked import StackedBCQ
 
-    th.set_num_threads(threads)
-    stacked = StackedBCQ(_models(datasets))
+    stacked = StackedBCQ(_models(datasets, threads))
     stacked.learn(warmup)
     started = time.perf_counter()
     stacked.learn(steps, reset_num_timesteps=False)

@@ -9,6 +9,7 @@ from stable_baselines3.common.callbacks import BaseCallback, EveryNTimesteps
 
 from sb3_bcq import BC
 from sb3_bcq.common import threads
+from sb3_bcq.common.utils import denormals_flushed
 from tests.conftest import SMALL_NET
 
 
@@ -98,13 +99,19 @@ def test_chosen_counts_win_in_order(monkeypatch, start_up):
     assert threads.choose_threads() == th.get_num_threads()
 
 
+def spied_train_steps(model) -> list[int]:
+    """The torch thread count each of ``model``'s gradient steps ran on."""
+    seen: list[int] = []
+    step = model._train_step
+    model._train_step = lambda data: seen.append(th.get_num_threads()) or step(data)
+    return seen
+
+
 def test_learn_trains_on_the_chosen_count_and_restores_torchs(monkeypatch, pendulum_buffer, start_up):
     monkeypatch.setattr(threads, "idle_cores", lambda: 2)
     monkeypatch.setattr(threads, "available_cores", lambda: 2)
-    seen = []
     model = BC("MlpPolicy", None, replay_buffer=pendulum_buffer, batch_size=16, policy_kwargs=SMALL_NET)
-    step = model._train_step
-    model._train_step = lambda data: seen.append(th.get_num_threads()) or step(data)  # type: ignore[method-assign]
+    seen = spied_train_steps(model)
     before = th.get_num_threads()
     model.learn(2)
     assert seen == [2, 2] and th.get_num_threads() == before
@@ -196,3 +203,111 @@ def test_cores_without_an_affinity_call_are_the_machines(monkeypatch):
     assert threads.available_cores() == 6
     monkeypatch.setattr(threads.os, "cpu_count", lambda: None)
     assert threads.available_cores() == 1
+
+
+@pytest.mark.parametrize(
+    ("idle", "own", "expected"),
+    [
+        (0.0, 1.9, 2),  # alone on both cores
+        (0.95, 1.0, 2),  # alone on one thread, the other core idle: it takes the second
+        (0.0, 1.1, 1),  # another process on the other core: the thread that shares a core is given up
+        (0.0, 1.33, 1),  # two threads beside another run's one thread
+        (0.05, 0.3, 1),  # at least one
+        (4.0, 4.0, 2),  # at most the cores it may run on
+    ],
+)
+def test_balanced_threads_one_per_core_idle_or_its_own(idle, own, expected):
+    assert threads.balanced_threads(idle, own, cores=2) == expected
+
+
+class FakeClock:
+    """time for the balance: each reading of the wall clock advances it 1 s, this process using ``own`` cores."""
+
+    def __init__(self, own: float) -> None:
+        self.wall, self.own = 0.0, own
+
+    def monotonic(self) -> float:
+        self.wall += 1.0
+        return self.wall
+
+    def process_time(self) -> float:
+        return self.wall * self.own
+
+    def sleep(self, seconds: float) -> None:
+        pass
+
+
+def test_learn_rechooses_a_count_nobody_chose_and_keeps_a_chosen_one(monkeypatch, pendulum_buffer, start_up):
+    """Two runs that started together took both idle cores: with the machine busy and this process on one core's
+    worth of time, the next stretch runs on one thread; a chosen count is never re-chosen."""
+    monkeypatch.setattr(threads, "idle_cores", lambda: 2)
+    monkeypatch.setattr(threads, "available_cores", lambda: 2)
+    monkeypatch.setattr(threads, "REBALANCE_S", 0.5)
+    monkeypatch.setattr(threads, "time", FakeClock(own=1.0))
+    busy = iter(ticks({0: 0.0, 1: 0.0}, total=1000 * k) for k in range(1, 100))  # no idle tick, ever
+    monkeypatch.setattr(threads, "_cpu_times", lambda: next(busy))
+    model = BC("MlpPolicy", None, replay_buffer=pendulum_buffer, batch_size=16, policy_kwargs=SMALL_NET)
+    seen = spied_train_steps(model)
+    before = th.get_num_threads()
+    model.learn(3)
+    assert seen == [1, 1, 1] and th.get_num_threads() == before
+    model.num_threads = 2
+    model.learn(3)
+    assert seen[3:] == [2, 2, 2] and th.get_num_threads() == before
+    assert threads.rebalance_threads() == before  # outside learn() it changes nothing
+
+
+def test_a_rebalanced_pool_flushes_on_every_thread_and_restores_every_thread(monkeypatch):
+    """The flush is per thread: threads a larger count adds flush too, and a restore reaches threads that a smaller
+    count left idle in the pool."""
+    from sb3_bcq.common.utils import _PARALLEL_ELEMENTS, _SUBNORMAL, _openmp_runtime, flush_denormal
+
+    if _openmp_runtime() is None:
+        pytest.skip("torch's parallel backend here is not OpenMP: only the calling thread can be set")
+    before = th.get_num_threads()
+    monkeypatch.setattr(threads, "available_cores", lambda: 2)
+    idle = iter([ticks({0: 1.0, 1: 1.0}, total=1000), ticks({0: 1.0, 1: 1.0}, total=2000)])  # both cores idle
+    monkeypatch.setattr(threads, "_cpu_times", lambda: next(idle))
+    try:
+        th.set_num_threads(1)
+        with flush_denormal():
+            balance = threads._Balance(1)
+            balance.wall -= threads.REBALANCE_S  # its stretch is over
+            assert balance.step() == 2 and th.get_num_threads() == 2
+            assert denormals_flushed(every_thread=True)
+            th.set_num_threads(1)  # the pool keeps its second thread, flushing
+        th.set_num_threads(2)
+        assert not (th.full((_PARALLEL_ELEMENTS,), _SUBNORMAL) * 1.0 == 0.0).any()  # no thread flushes any more
+    finally:
+        th.set_num_threads(before)
+
+
+def test_the_behavioural_agents_rechoose_their_count_as_they_train(monkeypatch, tmp_path):
+    """SB3's own learn() of the dataset commands' DDPG and DQN calls the re-choice at every env step."""
+    from sb3_bcq.datasets import make_fixed
+    from sb3_bcq.datasets.discrete import train_behavioral_dqn
+
+    calls = []
+    monkeypatch.setattr(threads, "rebalance_threads", lambda: calls.append(1) or th.get_num_threads())
+    make_fixed("Pendulum-v1", 120, tmp_path / "fixed", learning_starts=100, net_arch=[16], seed=0, progress_bar=False)
+    assert len(calls) >= 120
+    calls.clear()
+    train_behavioral_dqn("CartPole-v1", 60, dqn_kwargs={"learning_starts": 20, "policy_kwargs": {"net_arch": [16]}},
+                         progress_bar=False)  # fmt: skip
+    assert len(calls) >= 60
+
+
+def test_a_compiled_step_keeps_the_count_it_was_compiled_for(monkeypatch, pendulum_buffer, start_up):
+    """torch.compile guards the compiled step on the thread count: BCQ(compile_step=True) is never re-chosen."""
+    from sb3_bcq import BCQ
+
+    monkeypatch.setattr(threads, "idle_cores", lambda: 2)
+    monkeypatch.setattr(threads, "available_cores", lambda: 2)
+    with threads.training_threads(rebalance=False):
+        assert threads._BALANCE.get() is None
+    with threads.training_threads():
+        assert threads._BALANCE.get() is not None
+    model = BCQ("MlpPolicy", None, replay_buffer=pendulum_buffer, policy_kwargs=SMALL_NET)
+    assert model._threads_may_change
+    model.compile_step = True
+    assert not model._threads_may_change

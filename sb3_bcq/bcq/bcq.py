@@ -77,9 +77,10 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         checked for finiteness on the device either way, and read when the logger dumps.
     :param compile_step: run each iteration as one graph compiled by ``torch.compile`` (forward and backward passes
         and the Adam steps of all four networks; :mod:`sb3_bcq.bcq.compiled`): the same updates with fewer kernels
-        and no Python per operator (1.07x to 1.20x the eager step in the runs of docs/benchmarks.md, on a 2-core
-        CPU), after a compilation of 7 s to a minute at the first ``train()``. The ``"value"`` variant with flat Box
-        observations only; needs a C++ compiler for Inductor. Off by default.
+        and no Python per operator (in the runs of docs/benchmarks.md on 2-core CPUs: 1.07x to 1.20x the eager step
+        on an AMD EPYC; 1.39x at 1 thread and 1.61x at 2 on an Intel Xeon with AVX-512, 1.82x and 2.35x the
+        author's code), after a compilation of 7 s to a minute at the first ``train()``. The ``"value"`` variant
+        with flat Box observations only; needs a C++ compiler for Inductor. Off by default.
     :param stats_window_size: SB3's window for rollout statistics (unused offline, kept for the logger)
     :param tensorboard_log: tensorboard log folder (None: no tensorboard)
     :param policy_kwargs: arguments of the policy: ``net_arch`` (400-300), ``phi`` (:math:`\Phi` = 0.05), ``latent_dim``
@@ -174,6 +175,11 @@ class BCQ(OfflineAlgorithm, OffPolicyAlgorithm):
         self.compile_step = compile_step
         self._compiled: CompiledStep | None = None
         self._init_offline(env, replay_buffer, _init_setup_model)
+
+    @property
+    def _threads_may_change(self) -> bool:
+        # torch.compile guards the compiled step on the thread count: each new count would compile it again.
+        return not self.compile_step
 
     def _setup_model(self) -> None:
         super()._setup_model()

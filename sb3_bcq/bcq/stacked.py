@@ -30,7 +30,7 @@ from torch.func import functional_call, stack_module_state
 
 from sb3_bcq.bcq.bcq import BCQ
 from sb3_bcq.common.optim import step_optimizers, zero_grads
-from sb3_bcq.common.threads import training_threads
+from sb3_bcq.common.threads import rebalance_threads, training_threads
 from sb3_bcq.common.utils import flush_denormal
 
 # What must be equal for K models to be one computation: the algorithm's settings that enter its losses.
@@ -287,6 +287,7 @@ class StackedBCQ:
         try:
             with training_threads(self.template.num_threads), flush_denormal(self.template.flush_denormal):
                 for _ in range(total_timesteps):
+                    rebalance_threads()
                     for model in self.models:
                         model._update_learning_rate(model._optimizers)
                     for group, optimizer in self._optimizers.items():

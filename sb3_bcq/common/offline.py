@@ -50,7 +50,7 @@ from sb3_bcq.common.offline_arguments import (
 )
 from sb3_bcq.common.onnx_export import export_onnx
 from sb3_bcq.common.progress import GradientStepProgressBar
-from sb3_bcq.common.threads import inference_threads, training_threads
+from sb3_bcq.common.threads import inference_threads, rebalance_threads, training_threads
 from sb3_bcq.common.utils import flush_denormal
 
 __all__ = [
@@ -461,6 +461,12 @@ class OfflineAlgorithm(GuardedUpdates, _SB3Algorithm):
             ) from error
         return callback
 
+    @property
+    def _threads_may_change(self) -> bool:
+        """Whether ``learn()`` may change a thread count nobody chose as it trains
+        (:func:`~sb3_bcq.common.threads.rebalance_threads`)."""
+        return True
+
     def learn(
         self: SelfOffline,
         total_timesteps: int,
@@ -497,10 +503,11 @@ class OfflineAlgorithm(GuardedUpdates, _SB3Algorithm):
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
         # Threads first: the flush is set on each thread of the pool, which must be its final size by then.
-        with training_threads(self.num_threads), flush_denormal(self.flush_denormal):
+        with training_threads(self.num_threads, self._threads_may_change), flush_denormal(self.flush_denormal):
             # One mapping for every callback (SB3 hands each the same locals): see OfflineLocals.
             callback.on_training_start(OfflineLocals(locals()), globals())
             while self.num_timesteps < total_timesteps:
+                rebalance_threads()
                 self.train(gradient_steps=1, batch_size=self.batch_size)
                 self.num_timesteps += 1
                 self._update_current_progress_remaining(self.num_timesteps, total_timesteps)

@@ -6,6 +6,11 @@ another process keeps one of the cores busy: each product waits for the thread t
 docs/benchmarks.md). No fixed count wins both, so by default a run counts the cores of its CPU set that were idle
 over a short window before it starts (Linux's ``/proc/stat``) and takes one thread per idle core.
 
+While it trains, a run whose count nobody chose re-chooses it every few seconds (:func:`rebalance_threads`): one
+thread per core that was idle or its own over the last stretch, so that a run started beside another at the same
+moment (both find every core idle), or one that another run joins later, gives up the thread that would share a
+core.
+
 A count that someone chose wins, in this order: a model's ``num_threads``, the ``SB3_BCQ_THREADS`` variable (a whole
 number), torch's count when ``OMP_NUM_THREADS`` is set, and a count set with ``torch.set_num_threads`` before the
 run to anything other than what torch had when this module was imported (its start-up default, unless it was set
@@ -21,6 +26,9 @@ from contextlib import contextmanager
 from contextvars import ContextVar
 
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_bcq.common.utils import denormals_flushed, set_flush_denormal
 
 THREADS_VARIABLE = "SB3_BCQ_THREADS"
 # OpenMP's own setting, which torch's start-up count follows: someone who set it chose the count.
@@ -32,6 +40,8 @@ _IDLE_SHARE = 0.5
 # True inside training_threads: inference_threads leaves the count of a running learn() as it is.
 _IN_TRAINING: ContextVar[bool] = ContextVar("sb3_bcq_in_training", default=False)
 _WINDOW_S = 0.2
+# How often a training run whose count nobody chose re-chooses it, from what the cores did since its last choice.
+REBALANCE_S = 5.0
 
 
 def _cpu_times() -> dict[int, tuple[int, int]] | None:
@@ -75,16 +85,25 @@ def idle_cores(window_s: float = _WINDOW_S) -> int | None:
         return None
     time.sleep(window_s)
     after = _cpu_times() or {}
+    return sum(share >= _IDLE_SHARE for share in idle_shares(before, after))
+
+
+def idle_shares(before: dict[int, tuple[int, int]], after: dict[int, tuple[int, int]]) -> list[float]:
+    """
+    :param before: :func:`parse_cpu_times` at the start of a window
+    :param after: the same at its end
+    :return: for each of this process's cores, the share of the window it was idle (0 to 1)
+    """
     try:
         allowed = os.sched_getaffinity(0)
     except AttributeError:
         allowed = set(after)
-    idle = 0
-    for core in allowed & before.keys() & after.keys():
+    shares = []
+    for core in sorted(allowed & before.keys() & after.keys()):
         idle_ticks, all_ticks = (after[core][k] - before[core][k] for k in (0, 1))
-        if all_ticks > 0 and idle_ticks / all_ticks >= _IDLE_SHARE:
-            idle += 1
-    return idle
+        if all_ticks > 0:
+            shares.append(idle_ticks / all_ticks)
+    return shares
 
 
 def chosen_threads(requested: int | None = None) -> int | None:
@@ -127,23 +146,86 @@ def choose_threads(requested: int | None = None) -> int:
     return max(1, min(idle, available_cores()))
 
 
-@contextmanager
-def training_threads(requested: int | None = None) -> Iterator[int]:
+def balanced_threads(idle: float, own: float, cores: int) -> int:
     """
-    Run the block on :func:`choose_threads`'s count of torch threads, then restore the count found before.
+    The count for a training run's next stretch, when nobody chose one.
+
+    :param idle: its cores' idle time over the last stretch, in cores (0 to ``cores``)
+    :param own: this process's CPU time over the same stretch, in cores
+    :param cores: how many cores the process may run on
+    :return: one thread per core that was idle or this process's (at least one, at most ``cores``): the threads it
+        can have without sharing a core with another process
+    """
+    return max(1, min(cores, int(idle + own + 0.5)))
+
+
+class _Balance:
+    """The last choice of a training run whose count nobody chose, and what the cores had done by then."""
+
+    def __init__(self, threads: int) -> None:
+        self.threads = threads
+        self.cores = available_cores()
+        self._mark()
+
+    def _mark(self) -> None:
+        self.wall, self.cpu, self.stat = time.monotonic(), time.process_time(), _cpu_times()
+
+    def step(self) -> int:
+        if time.monotonic() - self.wall < REBALANCE_S:
+            return self.threads
+        wall, cpu, before = self.wall, self.cpu, self.stat
+        self._mark()
+        if before is None or self.stat is None:
+            return self.threads
+        idle = sum(idle_shares(before, self.stat))
+        threads = balanced_threads(idle, (self.cpu - cpu) / (self.wall - wall), self.cores)
+        if threads != self.threads:
+            th.set_num_threads(threads)
+            # The flush-to-zero mode is per thread: threads that a larger pool adds must have it too.
+            set_flush_denormal(denormals_flushed())
+            self.threads = threads
+        return threads
+
+
+_BALANCE: ContextVar[_Balance | None] = ContextVar("sb3_bcq_balance", default=None)
+
+
+@contextmanager
+def training_threads(requested: int | None = None, rebalance: bool = True) -> Iterator[int]:
+    """
+    Run the block on :func:`choose_threads`'s count of torch threads, then restore the count found before. Where
+    nobody chose the count, :func:`rebalance_threads` re-chooses it inside the block unless ``rebalance`` is False.
 
     :param requested: a fixed count (None: choose)
-    :return: the count used
+    :param rebalance: whether the count may change inside the block (False: a graph compiled for one count, which
+        ``torch.compile`` would compile again for each new one)
+    :return: the count chosen at the start
     """
     previous = th.get_num_threads()
+    fixed = not rebalance or chosen_threads(requested) is not None
     threads = choose_threads(requested)
     th.set_num_threads(threads)
     token = _IN_TRAINING.set(True)
+    balance = _BALANCE.set(None if fixed else _Balance(threads))
     try:
         yield threads
     finally:
+        _BALANCE.reset(balance)
         _IN_TRAINING.reset(token)
         th.set_num_threads(previous)
+
+
+def rebalance_threads() -> int:
+    """
+    Called once per iteration by a training loop: inside :func:`training_threads` with a count that nobody chose,
+    every :data:`REBALANCE_S` seconds, the count becomes :func:`balanced_threads`'s for the stretch since the last
+    choice (two runs started together on two idle cores each took both, and each gives one up; a run alone on
+    one thread of two idle cores takes the second). Elsewhere it changes nothing.
+
+    :return: the thread count now
+    """
+    balance = _BALANCE.get()
+    return th.get_num_threads() if balance is None else balance.step()
 
 
 @contextmanager
@@ -169,3 +251,12 @@ def inference_threads(requested: int | None = None) -> Iterator[int]:
     finally:
         if threads != previous:
             th.set_num_threads(previous)
+
+
+class RebalanceThreads(BaseCallback):
+    """:func:`rebalance_threads` at every env step of SB3's own ``learn()`` (the behavioural agents that make the
+    datasets), inside :func:`training_threads`, as the offline training loop calls it at every iteration."""
+
+    def _on_step(self) -> bool:
+        rebalance_threads()
+        return True

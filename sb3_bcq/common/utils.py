@@ -48,6 +48,8 @@ def denormals_flushed(every_thread: bool = False) -> bool:
 # libgomp's entry point for a parallel region: GOMP_parallel(fn, data, num_threads, flags) runs fn(data) once on
 # each thread of the team, the calling thread included.
 _TEAM_FUNCTION = ctypes.CFUNCTYPE(None, ctypes.c_void_p)
+# The largest thread count set_flush_denormal has seen (see there).
+_LARGEST_TEAM = 1
 
 
 @functools.cache
@@ -84,11 +86,14 @@ def set_flush_denormal(mode: bool) -> None:
 
     :param mode: flush subnormals to zero (True) or compute on them (False)
     """
+    global _LARGEST_TEAM
     th.set_flush_denormal(mode)
-    runtime, threads = _openmp_runtime(), th.get_num_threads()
-    if runtime is None or threads < 2:
+    # Every thread the pool has had: a pool resized smaller keeps its other threads for the next larger count.
+    _LARGEST_TEAM = max(_LARGEST_TEAM, th.get_num_threads())
+    runtime = _openmp_runtime()
+    if runtime is None or _LARGEST_TEAM < 2:
         return
-    runtime.GOMP_parallel(_TEAM_FUNCTION(lambda _: th.set_flush_denormal(mode)), None, threads, 0)
+    runtime.GOMP_parallel(_TEAM_FUNCTION(lambda _: th.set_flush_denormal(mode)), None, _LARGEST_TEAM, 0)
 
 
 @contextmanager

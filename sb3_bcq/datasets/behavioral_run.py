@@ -26,7 +26,7 @@ from sb3_bcq.common.arguments import non_negative_int
 from sb3_bcq.common.files import building, jsonable, recover, remove_temporaries, savez, write_json
 from sb3_bcq.common.model_files import check_model_file
 from sb3_bcq.common.progress import ProgressBar
-from sb3_bcq.common.threads import training_threads
+from sb3_bcq.common.threads import RebalanceThreads, training_threads
 from sb3_bcq.common.utils import flush_denormal
 from sb3_bcq.datasets.behavioral import (
     BehavioralSettings,
@@ -280,12 +280,13 @@ class BehavioralRun:
         remaining = self.steps - self.model.num_timesteps
         if remaining > 0:
             # SB3's own learn(): the critic's L2 weight drives weights into subnormal floats, so flush them here
-            # (the concurrent learners train inside this call too), on the threads the idle cores allow.
+            # (the concurrent learners train inside this call too), on the threads the idle cores allow, re-chosen as it
+            # trains.
             with training_threads(), flush_denormal():
                 bar = [_StepsBar(self.steps)] if progress_bar else []
                 self.model.learn(
                     remaining,
-                    callback=[_BehavioralCallback(self), *callbacks, *bar],
+                    callback=[_BehavioralCallback(self), RebalanceThreads(), *callbacks, *bar],
                     reset_num_timesteps=not self.resumed_at,
                 )
             # The refused step past ``steps`` was counted by SB3 but never stored.

@@ -36,7 +36,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecFrameStack, VecTranspose
 from sb3_bcq.common.arguments import positive_int, probability, random_seed
 from sb3_bcq.common.evaluation import EVAL_SEED_OFFSET, PAPER_EVAL_EPISODES, evaluate
 from sb3_bcq.common.progress import ProgressBar, progress
-from sb3_bcq.common.threads import training_threads
+from sb3_bcq.common.threads import RebalanceThreads, training_threads
 from sb3_bcq.common.utils import flush_denormal
 from sb3_bcq.datasets.behavioral import NOISE_STREAM
 from sb3_bcq.datasets.io import MODEL_NAME, check_output, file_sha256, load_provenance, write_dataset
@@ -194,7 +194,7 @@ def train_behavioral_dqn(
     env = make_discrete_env(env_id, seed)
     model = DQN(policy, env, seed=seed, device=device, **kwargs)
     with training_threads(), flush_denormal():
-        model.learn(int(steps), callback=[ProgressBar()] if progress_bar else None)
+        model.learn(int(steps), callback=[RebalanceThreads(), *([ProgressBar()] if progress_bar else [])])
     env.close()
     settings = {"algo": "stable_baselines3.DQN", "policy": policy, "steps": int(steps), "seed": seed, **kwargs}
     return model, settings
