@@ -46,6 +46,7 @@ from sb3_bcq.datasets import (
     training,
 )
 from sb3_bcq.datasets.__main__ import build_parser, main
+from sb3_bcq.datasets.collected import _ExpertActions
 from sb3_bcq.datasets.io import building, episode_statistics
 from sb3_bcq.datasets.training import BehavioralResult
 
@@ -295,6 +296,7 @@ def test_imitation_actions_are_the_experts_deterministic_actions(
     provenance = data.provenance
     assert provenance["env_id"] == "Pendulum-v1" and provenance["kind"] == "imitation"
     assert provenance["behavioral"]["sha256"] == provenance["files"]["behavioral_model.zip"]["sha256"]
+    assert provenance["behavioral"]["actions"] == "float64, rounded to float32"
     # Pendulum's episodes are 200 steps, cut by the time limit: two complete, 50 transitions left out.
     rewards = data.buffer.rewards[:, 0].astype(np.float64)
     episodes = provenance["episodes"]
@@ -310,6 +312,27 @@ def test_imitation_actions_are_the_experts_deterministic_actions(
         states.restore(env, index)
         reproduced, *_ = env.step(2.0 * actions[index])
         np.testing.assert_allclose(reproduced, data.buffer.next_observations[index, 0], atol=1e-6)
+
+
+def test_expert_actions_are_computed_in_float64_and_rounded_once() -> None:
+    """Float32 products round differently on another CPU, and a MuJoCo episode turns that into another dataset: the
+    collected action is the float64 forward pass of the observation the policy sees (float32), rounded to float32
+    once, which an independent float64 computation reproduces bit for bit (SB3's float32 ``predict`` does not)."""
+    expert = make_behavioral_ddpg("Pendulum-v1", seed=0, net_arch=[64, 64], buffer_size=10)
+    act = _ExpertActions(expert)
+    obs = np.random.default_rng(0).normal(size=(500, 3)) * [1.0, 1.0, 4.0]
+    x = obs.astype(np.float32).astype(np.float64)
+    layers = [layer for layer in expert.policy.actor.mu if isinstance(layer, th.nn.Linear)]
+    for index, layer in enumerate(layers):
+        x = x @ layer.weight.detach().double().numpy().T + layer.bias.detach().double().numpy()
+        x = np.maximum(x, 0.0) if index < len(layers) - 1 else np.tanh(x)
+    actions = np.stack([act(row) for row in obs])
+    assert actions.dtype == np.float32 and act.precision == "float64, rounded to float32"
+    np.testing.assert_array_equal(actions, x.astype(np.float32))
+    # The same actions as SB3's own, to float32's rounding.
+    np.testing.assert_allclose(
+        actions, expert.policy.scale_action(expert.predict(obs, deterministic=True)[0]), atol=1e-6
+    )
 
 
 def test_noisy_expert_mixes_uniform_and_gaussian_actions_in_the_papers_proportions(workdir: pathlib.Path) -> None:

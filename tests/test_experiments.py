@@ -25,7 +25,7 @@ from sb3_bcq.common.envs import unscale_action
 from sb3_bcq.common.evaluation import ReferenceScores
 from sb3_bcq.datasets import OfflineLearner, make_random, run_concurrent
 from sb3_bcq.datasets.behavioral import PaperDDPGPolicy
-from sb3_bcq.datasets.io import load_dataset
+from sb3_bcq.datasets.io import file_sha256, load_dataset
 from sb3_bcq.datasets.simstate import restore
 from sb3_bcq.evaluation import q_estimates, true_values
 from sb3_bcq.experiments import figure_data, figures, grid, planning, protocol, records, tables
@@ -604,6 +604,12 @@ def test_two_run_grid_on_the_local_backend(finished_grid: pathlib.Path) -> None:
     done = json.loads((run / "done.json").read_text())
     assert {"command", "wall_time_s", "commit", "config_hash", "zoo_command"} <= set(done)
     assert done["zoo_command"][1:3] == ["-m", "sb3_bcq.train"] and done["wall_time_s"] > 0
+    data = finished_grid / "data/Pendulum-v1/random/seed_0/dataset"
+    recorded = json.loads((data / "provenance.json").read_text())["files"]
+    assert done["inputs"] == {"data/Pendulum-v1/random/seed_0": {k: v["sha256"] for k, v in recorded.items()}}
+    assert done["inputs"]["data/Pendulum-v1/random/seed_0"]["replay_buffer.npz"] == file_sha256(
+        data / "replay_buffer.npz"
+    )
     evaluations = np.load(run / "evaluations.npz")
     np.testing.assert_array_equal(evaluations["timesteps"], [100, 200])
     assert evaluations["results"].shape == (2, 2)  # tiny: 2 episodes per evaluation
@@ -1064,3 +1070,38 @@ def test_a_grid_resumes_from_a_copy_holding_only_the_small_files(finished_grid, 
     np.testing.assert_array_equal(before["observations"], after["observations"])  # the same data, remade
     again = grid.run_grid(grid.GridSpec.from_dict(TINY_GRID), copy, workers=1, log=lambda _: None)
     assert again.completed == [] and len(again.skipped) == 3
+
+
+def test_a_dataset_remade_with_other_contents_is_not_mixed_with_the_runs_on_the_first(finished_grid, tmp_path):
+    """A dataset remade on another machine can differ (an expert's float32 products round differently on another
+    CPU): the finished runs on the first one are named, and nothing trains on the new one beside them."""
+    copy = tmp_path / "clone"
+    shutil.copytree(finished_grid, copy)
+    data = "data/Pendulum-v1/random/seed_0"
+    (copy / data / "dataset/replay_buffer.npz").unlink()
+    shutil.rmtree(copy / "runs/Pendulum-v1/random/bcq/seed_0")
+    # The records of a copy made before done.json listed its inputs, whose dataset was another machine's.
+    provenance_file = copy / data / "dataset/provenance.json"
+    provenance = json.loads(provenance_file.read_text())
+    provenance["files"]["replay_buffer.npz"]["sha256"] = "0" * 64
+    provenance_file.write_text(json.dumps(provenance))
+    finished_run = copy / "runs/Pendulum-v1/random/offline_ddpg/seed_0"
+    record = json.loads((finished_run / "done.json").read_text())
+    del record["inputs"]
+    (finished_run / "done.json").write_text(json.dumps(record))
+    lines: list[str] = []
+    report = grid.run_grid(grid.GridSpec.from_dict(TINY_GRID), copy, workers=1, log=lines.append)
+    assert not report.ok and list(report.failed) == [data]
+    assert "SHA-256 000000000000 when it ran" in report.failed[data]
+    assert report.blocked == ["runs/Pendulum-v1/random/bcq/seed_0"]  # not trained on the new data
+    assert any(line.startswith(f"  DIFFERS {data}") for line in lines)
+    # The finished run's record now names the dataset it ran on, so the next invocation refuses from the start.
+    assert json.loads((finished_run / "done.json").read_text())["inputs"][data]["replay_buffer.npz"] == "0" * 64
+    with pytest.raises(planning.GridError, match=r"replaced by others.*offline_ddpg/seed_0"):
+        grid.run_grid(grid.GridSpec.from_dict(TINY_GRID), copy, workers=1, log=lambda _: None)
+    shutil.rmtree(finished_run)  # the remedy the error names: both runs then train on the new data
+    report = grid.run_grid(grid.GridSpec.from_dict(TINY_GRID), copy, workers=1, log=lambda _: None)
+    assert report.ok and sorted(report.completed) == [
+        "runs/Pendulum-v1/random/bcq/seed_0",
+        "runs/Pendulum-v1/random/offline_ddpg/seed_0",
+    ]

@@ -12,6 +12,7 @@ restorable envs, the simulator state before each transition (:mod:`sb3_bcq.datas
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import pathlib
@@ -20,9 +21,12 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from stable_baselines3.td3.policies import Actor as TD3Actor
 
 from sb3_bcq.common.arguments import positive_int, probability, random_seed, standard_deviation
 from sb3_bcq.common.envs import box_action_space, unscale_action
@@ -89,9 +93,30 @@ def _rng(seed: int) -> np.random.Generator:
     return np.random.default_rng([seed, NOISE_STREAM])
 
 
-def _expert_action(expert: BaseAlgorithm, obs: np.ndarray) -> np.ndarray:
-    action, _ = expert.predict(obs, deterministic=True)
-    return np.asarray(expert.policy.scale_action(action), dtype=np.float32)
+class _ExpertActions:
+    """
+    An expert's deterministic action, scaled, as float32. A DDPG/TD3 actor on flat observations is computed in
+    float64 from the observation it would see (rounded to float32) and the result rounded to float32: float32
+    products round differently on other CPUs (another BLAS kernel: on one AMD EPYC, MKL's ``MKL_CBWR=COMPATIBLE``
+    path changed 16% of an expert's action entries, by up to 8e-6), and MuJoCo's dynamics make such a difference a
+    different dataset within an episode, so a dataset remade on another machine would not be the one its runs used.
+    In float64 the same CPUs gave identical float32 actions. Other experts act through SB3's ``predict``.
+    """
+
+    def __init__(self, expert: BaseAlgorithm) -> None:
+        self.expert = expert
+        actor = getattr(expert.policy, "actor", None)
+        flat = isinstance(getattr(actor, "features_extractor", None), FlattenExtractor)
+        self._mu = copy.deepcopy(actor.mu).double().eval() if isinstance(actor, TD3Actor) and flat else None
+        self.precision = "float64, rounded to float32" if self._mu is not None else "float32 (SB3's predict)"
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if self._mu is None:
+            action, _ = self.expert.predict(obs, deterministic=True)
+            return np.asarray(self.expert.policy.scale_action(action), dtype=np.float32)
+        seen = th.as_tensor(np.asarray(obs, dtype=np.float32).reshape(1, -1), dtype=th.float64)
+        with th.no_grad():
+            return self._mu(seen)[0].numpy().astype(np.float32)
 
 
 def _expert_record(expert: BaseAlgorithm, path: pathlib.Path | None, provenance: dict[str, Any]) -> dict[str, Any]:
@@ -152,9 +177,8 @@ def make_imitation(
     size, seed, out = positive_int("size", size), random_seed("seed", seed), pathlib.Path(out)
     with claimed_output(out, overwrite, folder=True):
         model, env_id, expert_provenance, path = load_expert(expert, env_id, rank)
-        buffer, extras, spec = _collect(
-            env_id, size, lambda obs: (_expert_action(model, obs), False), seed, progress_bar, "imitation"
-        )
+        act = _ExpertActions(model)
+        buffer, extras, spec = _collect(env_id, size, lambda obs: (act(obs), False), seed, progress_bar, "imitation")
         del extras["random_action"]
         provenance = {
             "env_id": env_id,
@@ -162,7 +186,7 @@ def make_imitation(
             "paper": "Batch 3 (imitation), Section 3.2 and Appendix C",
             "noise": {"random_action_prob": 0.0, "std": 0.0},
             "seeds": {"env": seed},
-            "behavioral": _expert_record(model, path, expert_provenance),
+            "behavioral": {**_expert_record(model, path, expert_provenance), "actions": act.precision},
         }
         record = _write_collected(out, buffer, extras, spec, provenance, overwrite, model, path)
     return DatasetResult(out, record, model)
@@ -203,13 +227,13 @@ def make_noisy_expert(
     noise_std = standard_deviation("noise_std", noise_std)
     with claimed_output(out, overwrite, folder=True):
         model, env_id, expert_provenance, path = load_expert(expert, env_id, rank)
-        rng = _rng(seed)
+        rng, act = _rng(seed), _ExpertActions(model)
         action_dim = get_action_dim(model.action_space)
 
         def choose(obs: np.ndarray) -> tuple[np.ndarray, bool]:
             if rng.random() < random_action_prob:
                 return rng.uniform(-1.0, 1.0, action_dim).astype(np.float32), True
-            noisy = _expert_action(model, obs) + rng.normal(0.0, noise_std, action_dim)
+            noisy = act(obs) + rng.normal(0.0, noise_std, action_dim)
             return np.clip(noisy, -1.0, 1.0).astype(np.float32), False
 
         buffer, extras, spec = _collect(env_id, size, choose, seed, progress_bar, "noisy-expert")
@@ -225,7 +249,7 @@ def make_noisy_expert(
                 "random_actions_taken": int(extras["random_action"].sum()),
             },
             "seeds": {"env": seed, "noise": [seed, NOISE_STREAM]},
-            "behavioral": _expert_record(model, path, expert_provenance),
+            "behavioral": {**_expert_record(model, path, expert_provenance), "actions": act.precision},
         }
         record = _write_collected(out, buffer, extras, spec, provenance, overwrite, model, path)
     return DatasetResult(out, record, model)

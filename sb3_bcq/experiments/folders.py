@@ -12,7 +12,7 @@ import pathlib
 import shutil
 from typing import Any
 
-from sb3_bcq.common.buffers import NPZ_NAME
+from sb3_bcq.common.buffers import NPZ_NAME, PROVENANCE_NAME
 from sb3_bcq.common.files import exclusive_lock, read_json, write_json
 from sb3_bcq.experiments.planning import Task
 
@@ -32,6 +32,32 @@ def done_record(root: pathlib.Path, task: Task) -> dict[str, Any] | None:
 def is_done(root: pathlib.Path, path: str) -> bool:
     """Whether the task folder ``path`` holds a ``done.json``."""
     return (root / path / DONE_NAME).is_file()
+
+
+def dataset_digests(folder: pathlib.Path) -> dict[str, str]:
+    """:return: each file of the dataset a task folder holds and its SHA-256, as the dataset's provenance records
+    them (empty: no dataset)"""
+    files = (read_json(folder / "dataset" / PROVENANCE_NAME) or {}).get("files", {})
+    return {name: entry["sha256"] for name, entry in files.items() if isinstance(entry, dict) and "sha256" in entry}
+
+
+def input_digests(root: pathlib.Path, task: Task) -> dict[str, dict[str, str]]:
+    """:return: the datasets a task reads, per dependency: what ``done.json`` records as its ``inputs``"""
+    return {dep: digests for dep in task.deps if (digests := dataset_digests(root / dep))}
+
+
+def changed_inputs(root: pathlib.Path, task: Task) -> list[str]:
+    """
+    :return: for a finished task, each dataset file it ran on (its record's ``inputs``) that its dependency's folder
+        now holds with other contents, naming both digests (empty also for a record without ``inputs``)
+    """
+    recorded = (done_record(root, task) or {}).get("inputs") or {}
+    changed = []
+    for dep, now in input_digests(root, task).items():
+        for name, then in recorded.get(dep, {}).items():
+            if name in now and now[name] != then:
+                changed.append(f"{dep}/dataset/{name}: SHA-256 {then[:12]} when it ran, {now[name][:12]} now")
+    return changed
 
 
 def missing_outputs(task: Task, folder: pathlib.Path) -> list[str]:

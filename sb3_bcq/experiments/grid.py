@@ -10,7 +10,8 @@ lock while it runs, and writes only in its folder, so a crash affects that folde
 ``attempts.json``. A finished task whose outputs are gone while an unfinished task needs them (a copy of the grid
 that keeps only the small files of finished runs, as a git repository does: ``results/.gitignore``) is run again
 first (:func:`outputs_to_remake`). A finished task whose settings differ from the grid's (another scale, edited zoo
-configs) is an error, never silently mixed in.
+configs) is an error, never silently mixed in; so is one whose datasets were remade with other contents (``done.json``
+records the digests of the datasets a task ran on: :func:`check_inputs`, :func:`remade_differently`).
 
 **Backends.** ``local``: N worker threads, each running one task subprocess at a time (N = CPUs / num_cpus).
 ``ray``: each task a Ray task with its ``num_cpus``/``num_gpus``; ``--address`` joins a cluster (the grid folder
@@ -43,8 +44,10 @@ from sb3_bcq.experiments.folders import (
     LOCK_NAME,
     LOG_NAME,
     TASK_NAME,
+    changed_inputs,
     clear_folder,
     done_record,
+    input_digests,
     is_running,
     missing_outputs,
     read_attempts,
@@ -164,6 +167,9 @@ def execute_task(task_data: dict[str, Any], root: str) -> dict[str, Any]:
             "config_hash": task.config_hash,
             **source_commit(),
         }
+        inputs = input_digests(root_path, task)
+        if inputs:
+            record["inputs"] = inputs
         if task.kind == "train":
             record["zoo_command"] = [sys.executable, "-m", "sb3_bcq.train", *zoo_argv(task, folder, root_path)]
         write_json(folder / DONE_NAME, record)
@@ -337,6 +343,47 @@ def check_finished(root: pathlib.Path, tasks: list[Task]) -> list[str]:
     return finished
 
 
+def check_inputs(root: pathlib.Path, tasks: list[Task], finished: list[str]) -> None:
+    """
+    :raises GridError: for a finished task whose datasets were since replaced by others (a dataset remade on
+        another machine: :func:`remade_differently`)
+    """
+    by_path = {task.path: task for task in tasks}
+    changed = {path: found for path in finished if path in by_path and (found := changed_inputs(root, by_path[path]))}
+    if changed:
+        path, found = next(iter(changed.items()))
+        raise GridError(
+            f"{len(changed)} finished task(s) in {root} ran on datasets that have since been replaced by others, e.g. "
+            f"{path}: {found[0]}. Runs on the new data would sit beside them as if on the same data: remove those "
+            "task folders to rerun them on it, or put the datasets they ran on back"
+        )
+
+
+def record_inputs(root: pathlib.Path, finished: list[Task]) -> None:
+    """Write into finished tasks' ``done.json`` the datasets they ran on, where a record made before ``inputs``
+    were recorded lacks them: what their dependencies' provenance says now, before a remake replaces it."""
+    for task in finished:
+        record = done_record(root, task)
+        if record is not None and "inputs" not in record and (inputs := input_digests(root, task)):
+            write_json(root / task.path / DONE_NAME, {**record, "inputs": inputs})
+
+
+def remade_differently(root: pathlib.Path, tasks: list[Task], path: str, finished: list[str]) -> str:
+    """
+    :return: why the remake of ``path`` cannot stand beside the finished tasks that ran on its first outputs (its
+        datasets' digests differ from theirs: float rounding on another CPU, another library version), or ``""``
+    """
+    changed = [
+        found for task in tasks if path in task.deps and task.path in finished for found in changed_inputs(root, task)
+    ]
+    if not changed:
+        return ""
+    return (
+        f"the remade dataset differs from the one {len(changed)} finished task(s) ran on ({changed[0]}); its "
+        "unfinished dependents are not run: remove the finished ones to rerun them on the new data"
+    )
+
+
 def outputs_to_remake(root: pathlib.Path, tasks: list[Task], finished: list[str]) -> dict[str, list[str]]:
     """
     The finished tasks to run again because an unfinished task needs outputs they no longer hold: a copy of a grid
@@ -422,9 +469,11 @@ def run_tasks(
         if grid_fd is None:
             raise GridError(f"another grid process is running in {root}; wait for it or stop it first")
         finished_before = check_finished(root, tasks)
+        check_inputs(root, tasks, finished_before)
         remake = outputs_to_remake(root, tasks, finished_before)
         for path, missing in sorted(remake.items()):
             log(f"  remake  {path}: an unfinished task needs its {', '.join(missing)}, absent from this copy")
+            record_inputs(root, [task for task in tasks if path in task.deps and task.path in finished_before])
             (root / path / DONE_NAME).unlink()
         report = GridReport(root, tasks, skipped=[path for path in finished_before if path not in remake])
         record_plan(root, tasks, spec)
@@ -463,7 +512,12 @@ def run_tasks(
                         outcome = future.result()
                     except Exception as error:  # the worker itself failed (not the task's process)
                         outcome = {"ok": False, "reason": f"{type(error).__name__}: {error}"}
-                    if outcome["ok"]:
+                    changed = remade_differently(root, tasks, task.path, finished_before) if task.path in remake else ""
+                    if outcome["ok"] and changed:
+                        # Its dependents would train on other data than the finished runs beside them did.
+                        report.failed[task.path] = changed
+                        log(f"  DIFFERS {task.path}: {changed}")
+                    elif outcome["ok"]:
                         done.add(task.path)
                         report.completed.append(task.path)
                         log(f"  done    {task.path} ({outcome.get('wall_s', 0.0):.0f} s)")
