@@ -1092,6 +1092,7 @@ def test_a_dataset_remade_with_other_contents_is_not_mixed_with_the_runs_on_the_
     lines: list[str] = []
     report = grid.run_grid(grid.GridSpec.from_dict(TINY_GRID), copy, workers=1, log=lines.append)
     assert not report.ok and list(report.failed) == [data]
+    assert "1 finished task(s) ran on (runs/Pendulum-v1/random/offline_ddpg/seed_0 ran on" in report.failed[data]
     assert "SHA-256 000000000000 when it ran" in report.failed[data]
     assert report.blocked == ["runs/Pendulum-v1/random/bcq/seed_0"]  # not trained on the new data
     assert any(line.startswith(f"  DIFFERS {data}") for line in lines)

@@ -373,14 +373,17 @@ def remade_differently(root: pathlib.Path, tasks: list[Task], path: str, finishe
     :return: why the remake of ``path`` cannot stand beside the finished tasks that ran on its first outputs (its
         datasets' digests differ from theirs: float rounding on another CPU, another library version), or ``""``
     """
-    changed = [
-        found for task in tasks if path in task.deps and task.path in finished for found in changed_inputs(root, task)
-    ]
+    changed = {
+        task.path: found
+        for task in tasks
+        if path in task.deps and task.path in finished and (found := changed_inputs(root, task))
+    }
     if not changed:
         return ""
+    first, found = next(iter(changed.items()))
     return (
-        f"the remade dataset differs from the one {len(changed)} finished task(s) ran on ({changed[0]}); its "
-        "unfinished dependents are not run: remove the finished ones to rerun them on the new data"
+        f"the remade dataset differs from the one {len(changed)} finished task(s) ran on ({first} ran on "
+        f"{found[0]}); its unfinished dependents are not run: remove the finished ones to rerun them on the new data"
     )
 
 
