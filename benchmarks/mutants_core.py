@@ -25,6 +25,8 @@ THREADS = "sb3_bcq/common/threads.py"
 BUFFERS = "sb3_bcq/common/buffers.py"
 GUARDED = "sb3_bcq/common/guarded_updates.py"
 FQE = "sb3_bcq/evaluation/fqe.py"
+GRID = "sb3_bcq/experiments/grid.py"
+REMADE = "tests/test_experiments.py::test_a_dataset_remade_with_other_contents_is_not_mixed_with_the_runs_on_the_first"
 ARGUMENTS = "sb3_bcq/common/offline_arguments.py"
 EQUIVALENCE = "tests/test_equivalence.py"
 USER = "tests/test_user_data.py"
@@ -262,6 +264,41 @@ MUTANTS: list[tuple[str, str, str, str, list[str]]] = [
         "        key = (dataset, dataset.version)",
         "        key = (dataset, None)",
         ["tests/test_fqe_cache.py"],
+    ),
+    (
+        "grid: a remade dataset that differs is used",
+        GRID,
+        'if task.path in remake else ""',
+        'if False else ""',
+        [REMADE],
+    ),
+    (
+        "grid: finished runs' inputs never checked",
+        GRID,
+        "        check_inputs(root, tasks, finished_before)\n",
+        "",
+        [REMADE],
+    ),
+    (
+        "grid: an old record's inputs not filled before a remake",
+        GRID,
+        "            record_inputs(root, [task for task in tasks if path in task.deps",
+        "            (root, [task for task in tasks if path in task.deps",
+        [REMADE],
+    ),
+    (
+        "grid: done.json without its inputs",
+        GRID,
+        '            record["inputs"] = inputs',
+        "            pass",
+        ["tests/test_experiments.py::test_two_run_grid_on_the_local_backend"],
+    ),
+    (
+        "datasets: the expert acts in float32",
+        "sb3_bcq/datasets/collected.py",
+        "        self._mu = copy.deepcopy(actor.mu).double().eval() if isinstance(actor, TD3Actor) and flat else None",
+        "        self._mu = None",
+        ["tests/test_datasets.py::test_expert_actions_are_computed_in_float64_and_rounded_once"],
     ),
 ]
 
