@@ -1100,6 +1100,11 @@ def test_a_dataset_remade_with_other_contents_is_not_mixed_with_the_runs_on_the_
     assert json.loads((finished_run / "done.json").read_text())["inputs"][data]["replay_buffer.npz"] == "0" * 64
     with pytest.raises(planning.GridError, match=r"replaced by others.*offline_ddpg/seed_0"):
         grid.run_grid(grid.GridSpec.from_dict(TINY_GRID), copy, workers=1, log=lambda _: None)
+    # Status and the figures read it as a stale result, not as a finished run on the data the folder holds.
+    states = {status.task.path: status.state for status in grid.grid_status(copy)}
+    assert states["runs/Pendulum-v1/random/offline_ddpg/seed_0"] == "stale" and states[data] == "done"
+    panel = figure_data.load_panel(copy, "Pendulum-v1", "random", ["offline_ddpg"])
+    assert not panel.returns.get("offline_ddpg")
     shutil.rmtree(finished_run)  # the remedy the error names: both runs then train on the new data
     report = grid.run_grid(grid.GridSpec.from_dict(TINY_GRID), copy, workers=1, log=lambda _: None)
     assert report.ok and sorted(report.completed) == [

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from sb3_bcq.common.evaluation import ReferenceScores
-from sb3_bcq.experiments.folders import DONE_NAME
+from sb3_bcq.experiments.folders import DONE_NAME, changed_inputs
 from sb3_bcq.experiments.planning import GridError, Task, data_path, planned_tasks, run_path
 from sb3_bcq.experiments.records import EVALUATIONS_NAME, VALUES_NAME
 
@@ -232,8 +232,11 @@ def load_panel(
         if path not in planned:
             return False
         record = root / path / DONE_NAME
-        # Finished, and with the settings of the plan (not a stale result of other settings).
-        return record.is_file() and json.loads(record.read_text()).get("config_hash") == planned[path].config_hash
+        # Finished, with the settings of the plan and on the datasets its folder now holds (not a stale result of
+        # other settings, nor one on a dataset since remade with other contents).
+        if not record.is_file() or json.loads(record.read_text()).get("config_hash") != planned[path].config_hash:
+            return False
+        return not changed_inputs(root, planned[path])
 
     for seed in seeds:
         for algo in algorithms:

@@ -17,7 +17,8 @@ records the digests of the datasets a task ran on: :func:`check_inputs`, :func:`
 ``ray``: each task a Ray task with its ``num_cpus``/``num_gpus``; ``--address`` joins a cluster (the grid folder
 must then be on a file system every node sees, and ``sb3_bcq`` installed on each). Ray is imported only then.
 
-**Status.** :func:`grid_status` reads every planned task's folder: done, running, incomplete, pending or stale.
+**Status.** :func:`grid_status` reads every planned task's folder: done, running, incomplete, pending or stale (other
+settings, or a dataset since remade with other contents).
 """
 
 from __future__ import annotations
@@ -553,7 +554,8 @@ class TaskStatus:
     """
     :param task: the task
     :param state: ``done``, ``running``, ``incomplete`` (a folder without ``done.json``), ``pending`` (never
-        started) or ``stale`` (finished with other settings than the latest plan's)
+        started) or ``stale`` (finished with other settings than the latest plan's, or on a dataset its dependency
+        has since remade with other contents)
     :param attempts: attempts so far
     :param record: the finished task's ``done.json`` (wall time, commit, host), None until it is done
     """
@@ -573,7 +575,8 @@ def grid_status(root: str | os.PathLike) -> list[TaskStatus]:
         n_attempts = len(read_attempts(folder))
         record = done_record(root, task)
         if record is not None:
-            state = "done" if record.get("config_hash") == task.config_hash else "stale"
+            same = record.get("config_hash") == task.config_hash and not changed_inputs(root, task)
+            state = "done" if same else "stale"
         elif not folder.exists():
             state = "pending"
         elif is_running(folder):
