@@ -268,8 +268,8 @@ MUTANTS: list[tuple[str, str, str, str, list[str]]] = [
     (
         "grid: a remade dataset that differs is used",
         GRID,
-        'if task.path in remake else ""',
-        'if False else ""',
+        'remade = outcome["ok"] and task.path in remake',
+        "remade = False",
         [REMADE],
     ),
     (

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from sb3_bcq.common.evaluation import ReferenceScores
-from sb3_bcq.experiments.folders import DONE_NAME, changed_inputs
+from sb3_bcq.experiments.folders import changed_inputs, done_record
 from sb3_bcq.experiments.planning import GridError, Task, data_path, planned_tasks, run_path
 from sb3_bcq.experiments.records import EVALUATIONS_NAME, VALUES_NAME
 
@@ -231,12 +231,12 @@ def load_panel(
     def finished(path: str) -> bool:
         if path not in planned:
             return False
-        record = root / path / DONE_NAME
+        record = done_record(root, planned[path])
         # Finished, with the settings of the plan and on the datasets its folder now holds (not a stale result of
         # other settings, nor one on a dataset since remade with other contents).
-        if not record.is_file() or json.loads(record.read_text()).get("config_hash") != planned[path].config_hash:
+        if record is None or record.get("config_hash") != planned[path].config_hash:
             return False
-        return not changed_inputs(root, planned[path])
+        return not changed_inputs(root, planned[path], record)
 
     for seed in seeds:
         for algo in algorithms:

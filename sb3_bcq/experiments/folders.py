@@ -46,12 +46,13 @@ def input_digests(root: pathlib.Path, task: Task) -> dict[str, dict[str, str]]:
     return {dep: digests for dep in task.deps if (digests := dataset_digests(root / dep))}
 
 
-def changed_inputs(root: pathlib.Path, task: Task) -> list[str]:
+def changed_inputs(root: pathlib.Path, task: Task, record: dict[str, Any]) -> list[str]:
     """
-    :return: for a finished task, each dataset file it ran on (its record's ``inputs``) that its dependency's folder
-        now holds with other contents, naming both digests (empty also for a record without ``inputs``)
+    :param record: the finished task's ``done.json``
+    :return: each dataset file the task ran on (its record's ``inputs``) that its dependency's folder now holds with
+        other contents, naming both digests (empty also for a record without ``inputs``)
     """
-    recorded = (done_record(root, task) or {}).get("inputs") or {}
+    recorded = record.get("inputs") or {}
     changed = []
     for dep, now in input_digests(root, task).items():
         for name, then in recorded.get(dep, {}).items():

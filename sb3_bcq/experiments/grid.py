@@ -344,18 +344,31 @@ def check_finished(root: pathlib.Path, tasks: list[Task]) -> list[str]:
     return finished
 
 
+def changed_runs(root: pathlib.Path, tasks: list[Task], finished: list[str], dep: str | None = None) -> dict[str, str]:
+    """
+    :param dep: only the tasks that depend on this one (None: every finished task)
+    :return: for each finished task (of ``tasks``) whose datasets have since been replaced by others, the first of
+        its changed files, named with both digests (:func:`~sb3_bcq.experiments.folders.changed_inputs`)
+    """
+    changed = {}
+    for task in tasks:
+        record = done_record(root, task) if task.path in finished and dep in (None, *task.deps) else None
+        if record is not None and (found := changed_inputs(root, task, record)):
+            changed[task.path] = found[0]
+    return changed
+
+
 def check_inputs(root: pathlib.Path, tasks: list[Task], finished: list[str]) -> None:
     """
     :raises GridError: for a finished task whose datasets were since replaced by others (a dataset remade on
         another machine: :func:`remade_differently`)
     """
-    by_path = {task.path: task for task in tasks}
-    changed = {path: found for path in finished if path in by_path and (found := changed_inputs(root, by_path[path]))}
+    changed = changed_runs(root, tasks, finished)
     if changed:
         path, found = next(iter(changed.items()))
         raise GridError(
             f"{len(changed)} finished task(s) in {root} ran on datasets that have since been replaced by others, e.g. "
-            f"{path}: {found[0]}. Runs on the new data would sit beside them as if on the same data: remove those "
+            f"{path}: {found}. Runs on the new data would sit beside them as if on the same data: remove those "
             "task folders to rerun them on it, or put the datasets they ran on back"
         )
 
@@ -374,17 +387,13 @@ def remade_differently(root: pathlib.Path, tasks: list[Task], path: str, finishe
     :return: why the remake of ``path`` cannot stand beside the finished tasks that ran on its first outputs (its
         datasets' digests differ from theirs: float rounding on another CPU, another library version), or ``""``
     """
-    changed = {
-        task.path: found
-        for task in tasks
-        if path in task.deps and task.path in finished and (found := changed_inputs(root, task))
-    }
+    changed = changed_runs(root, tasks, finished, dep=path)
     if not changed:
         return ""
     first, found = next(iter(changed.items()))
     return (
         f"the remade dataset differs from the one {len(changed)} finished task(s) ran on ({first} ran on "
-        f"{found[0]}); its unfinished dependents are not run: remove the finished ones to rerun them on the new data"
+        f"{found}); its unfinished dependents are not run: remove the finished ones to rerun them on the new data"
     )
 
 
@@ -516,8 +525,9 @@ def run_tasks(
                         outcome = future.result()
                     except Exception as error:  # the worker itself failed (not the task's process)
                         outcome = {"ok": False, "reason": f"{type(error).__name__}: {error}"}
-                    changed = remade_differently(root, tasks, task.path, finished_before) if task.path in remake else ""
-                    if outcome["ok"] and changed:
+                    remade = outcome["ok"] and task.path in remake
+                    changed = remade_differently(root, tasks, task.path, finished_before) if remade else ""
+                    if changed:
                         # Its dependents would train on other data than the finished runs beside them did.
                         report.failed[task.path] = changed
                         log(f"  DIFFERS {task.path}: {changed}")
@@ -575,7 +585,7 @@ def grid_status(root: str | os.PathLike) -> list[TaskStatus]:
         n_attempts = len(read_attempts(folder))
         record = done_record(root, task)
         if record is not None:
-            same = record.get("config_hash") == task.config_hash and not changed_inputs(root, task)
+            same = record.get("config_hash") == task.config_hash and not changed_inputs(root, task, record)
             state = "done" if same else "stale"
         elif not folder.exists():
             state = "pending"
